@@ -1,0 +1,30 @@
+# The README's two commands: `make run` (set up + the default quick `dvc repro`) and `make test`.
+PYTHON ?= python3.11
+VENV ?= .venv
+BIN := $(VENV)/bin
+export PATH := $(abspath $(BIN)):$(PATH)
+# CPU torch on this machine; GPU users: make TORCH_SPEC="torch" (or install their CUDA build first)
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: setup run test bench clean-venv
+
+$(BIN)/pearl: pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/python -c "import torch" 2>/dev/null || $(BIN)/pip install -q "$(TORCH_SPEC)"
+	$(BIN)/pip install -q -e ".[test]"
+	touch $(BIN)/pearl
+
+setup: $(BIN)/pearl
+
+run: setup
+	dvc repro
+
+test: setup
+	pytest -q
+
+bench: setup
+	python benchmarks/collection_throughput.py
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,235 @@
+"""zarr v3 artifacts exchanged between stages: write atomically, read with validation.
+
+Every store is written into a temporary sibling and renamed into place only when complete, so a
+killed stage never leaves a half store behind and the previous artifact stays readable. Arrays use
+coarse chunks (a few per array) because DVC hashes every file of a directory output.
+
+Schemas (``kind`` attribute):
+
+* ``source``: ``observations (M, H, d)``, ``actions (M, H, a)``, ``rewards (M, H)``,
+  ``returns (M,)``, ``is_expert (M,)``; pair labels ``first, second, label (P,)``.
+* ``target``: offline dataset ``observations (N, d)``, ``actions (N, a)``, ``rewards (N,)``,
+  ``success, terminals, timeouts (N,)``, ``episode_id (N,)``; candidate segments
+  ``segment_start (K,)`` with ``segment_length`` in attrs.
+* ``labels``: ``first, second (P,)`` (indices into the target's segments), ``label (P,)`` in
+  {0, 0.5, 1}, ``raw_score (P,)``, ``oracle_label (P,)``.
+
+Label convention everywhere (the paper's): 1 means the *second* segment is preferred.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import zarr
+
+SCHEMA_VERSION = 1
+CHUNK_BYTES = 64 * 2**20  # one chunk file per 64 MiB: a store has a handful of files
+
+
+class ArtifactError(RuntimeError):
+    """A store is missing, truncated, corrupt or does not match its schema."""
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    ndim: int
+    dtype_kind: str  # numpy dtype kinds allowed: "f" float, "i" int, "b" bool, "u" unsigned
+    axis0: str  # name of the leading dimension, arrays sharing it must agree in length
+
+
+@dataclass(frozen=True)
+class Schema:
+    kind: str
+    arrays: Mapping[str, ArraySpec]
+    required_attrs: tuple[str, ...] = ()
+    optional_arrays: Mapping[str, ArraySpec] = field(default_factory=dict)
+
+
+_PAIRS = {
+    "first": ArraySpec(1, "i", "P"),
+    "second": ArraySpec(1, "i", "P"),
+    "label": ArraySpec(1, "f", "P"),
+}
+
+SCHEMAS: dict[str, Schema] = {
+    "source": Schema(
+        kind="source",
+        arrays={
+            "observations": ArraySpec(3, "f", "M"),
+            "actions": ArraySpec(3, "f", "M"),
+            "rewards": ArraySpec(2, "f", "M"),
+            "returns": ArraySpec(1, "f", "M"),
+            "is_expert": ArraySpec(1, "b", "M"),
+            "success": ArraySpec(2, "b", "M"),
+            **_PAIRS,
+        },
+        required_attrs=("task", "segment_length", "obs_dim", "action_dim"),
+    ),
+    "target": Schema(
+        kind="target",
+        arrays={
+            "observations": ArraySpec(2, "f", "N"),
+            "actions": ArraySpec(2, "f", "N"),
+            "rewards": ArraySpec(1, "f", "N"),
+            "success": ArraySpec(1, "b", "N"),
+            "terminals": ArraySpec(1, "b", "N"),
+            "timeouts": ArraySpec(1, "b", "N"),
+            "episode_id": ArraySpec(1, "i", "N"),
+            "segment_start": ArraySpec(1, "i", "K"),
+        },
+        required_attrs=("task", "segment_length", "obs_dim", "action_dim", "collector"),
+        optional_arrays={"quality_level": ArraySpec(1, "i", "N")},
+    ),
+    "labels": Schema(
+        kind="labels",
+        arrays={**_PAIRS, "raw_score": ArraySpec(1, "f", "P"), "oracle_label": ArraySpec(1, "f", "P")},
+        required_attrs=("method", "source_task", "target_task"),
+    ),
+}
+
+
+@dataclass
+class Store:
+    """A validated artifact loaded into memory."""
+
+    path: Path
+    kind: str
+    arrays: dict[str, np.ndarray]
+    attrs: dict[str, Any]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        try:
+            return self.arrays[name]
+        except KeyError:
+            raise ArtifactError(f"{self.path}: no array {name!r} (has: {sorted(self.arrays)})") from None
+
+
+def _chunks(array: np.ndarray) -> tuple[int, ...]:
+    row_bytes = max(1, array[0].nbytes) if array.shape and array.shape[0] else 1
+    rows = max(1, min(array.shape[0] if array.shape else 1, CHUNK_BYTES // row_bytes))
+    return (rows, *array.shape[1:]) if array.shape else ()
+
+
+def _jsonable(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """Attributes must round-trip through JSON exactly; fail loudly before writing if not."""
+    try:
+        return json.loads(json.dumps(attrs, default=_json_default))
+    except (TypeError, ValueError) as err:
+        raise ArtifactError(f"attributes are not JSON-serialisable: {err}") from None
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    raise TypeError(f"cannot store {type(value).__name__} in attributes")
+
+
+def validate(kind: str, arrays: Mapping[str, np.ndarray], origin: str) -> None:
+    """Check names, ranks, dtypes and shared leading lengths against the schema of ``kind``."""
+    schema = SCHEMAS.get(kind)
+    if schema is None:
+        raise ArtifactError(f"{origin}: unknown artifact kind {kind!r} (known: {sorted(SCHEMAS)})")
+    lengths: dict[str, tuple[str, int]] = {}
+    specs = {**schema.arrays, **{k: v for k, v in schema.optional_arrays.items() if k in arrays}}
+    for name, spec in specs.items():
+        if name not in arrays:
+            raise ArtifactError(f"{origin}: missing array {name!r} required by the {kind} schema")
+        array = arrays[name]
+        if array.ndim != spec.ndim:
+            raise ArtifactError(f"{origin}: array {name!r} has {array.ndim} dims, the {kind} schema wants {spec.ndim}")
+        if array.dtype.kind not in spec.dtype_kind:
+            raise ArtifactError(f"{origin}: array {name!r} has dtype {array.dtype}, the {kind} schema wants kind {spec.dtype_kind!r}")
+        if array.dtype.kind == "f" and not np.isfinite(array).all():
+            raise ArtifactError(f"{origin}: array {name!r} contains NaN or inf")
+        seen = lengths.setdefault(spec.axis0, (name, array.shape[0]))
+        if seen[1] != array.shape[0]:
+            raise ArtifactError(
+                f"{origin}: array {name!r} has {array.shape[0]} rows but {seen[0]!r} has {seen[1]} "
+                f"(both index axis {spec.axis0})"
+            )
+
+
+def write_store(path: Path | str, kind: str, arrays: Mapping[str, np.ndarray], attrs: Mapping[str, Any]) -> Path:
+    """Validate and write a store atomically: temporary sibling first, rename when complete."""
+    path = Path(path)
+    arrays = {name: np.ascontiguousarray(a) for name, a in arrays.items()}
+    validate(kind, arrays, origin=str(path))
+    meta = _jsonable({**attrs, "kind": kind, "schema_version": SCHEMA_VERSION, "arrays": sorted(arrays)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    try:
+        group = zarr.open_group(zarr.storage.LocalStore(str(tmp)), mode="w", zarr_format=3)
+        for name, array in arrays.items():
+            dest = group.create_array(name=name, shape=array.shape, dtype=array.dtype, chunks=_chunks(array),
+                config={"write_empty_chunks": True},  # every chunk on disk: a missing one means damage
+            )
+            dest[...] = array
+        group.update_attributes(meta)  # written last: a store without it is incomplete
+        _publish(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return path
+
+
+def _publish(tmp: Path, path: Path) -> None:
+    """Swap ``tmp`` into ``path``; the old store is removed only after the new one is in place."""
+    if not path.exists():
+        os.replace(tmp, path)
+        return
+    old = path.with_name(f".{path.name}.old-{uuid.uuid4().hex[:8]}")
+    os.replace(path, old)
+    os.replace(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def read_store(path: Path | str, kind: str) -> Store:
+    """Open, load and validate a store; every failure names the store and the field."""
+    path = Path(path)
+    if not (path / "zarr.json").is_file():
+        raise ArtifactError(f"{path}: not a zarr store (missing zarr.json); was the stage that writes it run?")
+    try:
+        group = zarr.open_group(zarr.storage.LocalStore(str(path), read_only=True), mode="r", zarr_format=3)
+        attrs = dict(group.attrs)
+    except Exception as err:  # zarr raises many types for a damaged store
+        raise ArtifactError(f"{path}: cannot open store: {err}") from None
+    if attrs.get("kind") != kind:
+        raise ArtifactError(f"{path}: store kind is {attrs.get('kind')!r}, expected {kind!r} (incomplete or wrong store?)")
+    if attrs.get("schema_version") != SCHEMA_VERSION:
+        raise ArtifactError(f"{path}: schema_version {attrs.get('schema_version')!r}, this code reads {SCHEMA_VERSION}")
+    missing = [a for a in SCHEMAS[kind].required_attrs if a not in attrs]
+    if missing:
+        raise ArtifactError(f"{path}: missing attributes {missing} required by the {kind} schema")
+    arrays = {name: _load_array(group, path, name) for name in attrs.get("arrays", [])}
+    validate(kind, arrays, origin=str(path))
+    return Store(path=path, kind=kind, arrays=arrays, attrs=attrs)
+
+
+def _load_array(group: zarr.Group, path: Path, name: str) -> np.ndarray:
+    try:
+        node = group[name]
+    except KeyError:
+        raise ArtifactError(f"{path}: array {name!r} is listed in the attributes but missing") from None
+    try:
+        data = node[...]
+    except Exception as err:
+        raise ArtifactError(f"{path}: array {name!r} is unreadable (truncated or corrupt chunk?): {err}") from None
+    # a deleted chunk file silently reads as the fill value; count the chunk files to catch it
+    expected = int(np.prod(node.cdata_shape)) if node.size else 0
+    present = sum(1 for _ in (path / name / "c").rglob("*") if _.is_file()) if expected else 0
+    if present != expected:
+        raise ArtifactError(f"{path}: array {name!r} has {present} of {expected} chunk files (truncated store)")
+    return np.asarray(data)
+

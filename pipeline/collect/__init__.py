@@ -1,0 +1,1 @@
+"""Dataset collectors: source trajectories, scripted mixed-quality and PEBBLE target datasets."""

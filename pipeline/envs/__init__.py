@@ -1,0 +1,1 @@
+"""Environment factories, observation specs and scripted experts."""

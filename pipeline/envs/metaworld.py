@@ -1,0 +1,122 @@
+"""Meta-World v3 tasks with the goal hidden, seeded, and their scripted experts.
+
+The paper sets ``_partially_observable=True`` so the policy never sees the goal. The scripted
+experts of ``metaworld.policies`` do read the goal from the observation, so :class:`MetaWorldEnv`
+hands them the goal-observable state while the recorded observation keeps the goal zeroed.
+"""
+
+from __future__ import annotations
+
+import re
+import warnings
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+
+PAPER_SOURCE_TASKS = ("button-press", "faucet-close")
+PAPER_TARGET_TASKS = ("window-open", "door-close", "drawer-open", "sweep-into")
+PAPER_TASKS = PAPER_SOURCE_TASKS + PAPER_TARGET_TASKS
+ENV_VERSION = "v3"
+EPISODE_LENGTH = 500
+OBS_DIM = 39
+ACTION_DIM = 4
+GOAL_SLICE = slice(36, 39)  # the last three dims hold the goal position
+
+# the scripted experts warn on every call that their gains exceed the [-1, 1] action box
+warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
+
+
+class UnknownTaskError(ValueError):
+    """A task name that Meta-World v3 does not have."""
+
+
+@cache
+def available_tasks() -> tuple[str, ...]:
+    """Every Meta-World v3 task name, without the ``-v3`` suffix."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_HIDDEN
+
+    return tuple(sorted(k.removesuffix("-v3-goal-hidden") for k in ALL_V3_ENVIRONMENTS_GOAL_HIDDEN))
+
+
+def check_task(task: str) -> str:
+    """Return ``task`` or raise :class:`UnknownTaskError` listing the valid names."""
+    if task not in available_tasks():
+        raise UnknownTaskError(
+            f"unknown Meta-World task {task!r}; valid v3 tasks: {', '.join(available_tasks())}"
+        )
+    return task
+
+
+@dataclass
+class Step:
+    obs: np.ndarray  # goal hidden, as recorded
+    reward: float
+    success: bool
+    truncated: bool
+
+
+class MetaWorldEnv:
+    """One goal-hidden Meta-World v3 task whose object and goal positions are redrawn every reset
+    from a seeded generator (Meta-World freezes them after construction by default)."""
+
+    def __init__(self, task: str, seed: int, max_steps: int = EPISODE_LENGTH):
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_HIDDEN
+
+        self.task = check_task(task)
+        self.env = ALL_V3_ENVIRONMENTS_GOAL_HIDDEN[f"{task}-v3-goal-hidden"](seed=seed)
+        self.env._freeze_rand_vec = False
+        self.env.seeded_rand_vec = True
+        self.env.seed(seed)
+        self.max_steps = min(max_steps, self.env.max_path_length)
+        self.obs_dim, self.action_dim = OBS_DIM, ACTION_DIM
+        self._t = 0
+        self._obs: np.ndarray | None = None
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.env.reset()
+        self._t, self._obs = 0, obs.astype(np.float32)
+        return self._obs
+
+    def goal_observable_state(self) -> np.ndarray:
+        """The current observation with the true goal filled in, for scripted experts only."""
+        full = np.array(self._obs, dtype=np.float64)
+        full[GOAL_SLICE] = self.env._get_pos_goal()
+        return full
+
+    def step(self, action: np.ndarray) -> Step:
+        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        obs, reward, _, truncated, info = self.env.step(action)
+        self._t += 1
+        self._obs = obs.astype(np.float32)
+        return Step(self._obs, float(reward), bool(info["success"]), truncated or self._t >= self.max_steps)
+
+    def render(self, camera: str = "corner", size: int = 240) -> np.ndarray:
+        self.env.render_mode = "rgb_array"
+        self.env.camera_name = camera
+        self.env.width = self.env.height = size
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _policy_class_name(task: str) -> str:
+    camel = "".join(part.capitalize() for part in re.split(r"[-_]", task))
+    return f"Sawyer{camel}V3Policy"
+
+
+class ScriptedExpert:
+    """The ``metaworld.policies`` expert for a task, fed the goal-observable state."""
+
+    def __init__(self, task: str):
+        import metaworld.policies as policies
+
+        name = _policy_class_name(check_task(task))
+        if not hasattr(policies, name):
+            raise UnknownTaskError(f"Meta-World has no scripted expert {name} for task {task!r}")
+        self.policy = getattr(policies, name)()
+
+    def act(self, env: MetaWorldEnv) -> np.ndarray:
+        return np.clip(self.policy.get_action(env.goal_observable_state()), -1.0, 1.0).astype(np.float32)

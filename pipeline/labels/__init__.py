@@ -1,0 +1,1 @@
+"""Label sources: scripted teacher, CPA, similarity transfer, noisy and few-shot mixtures."""

@@ -1,0 +1,22 @@
+"""The ``pearl`` command: one sub-command per DVC stage."""
+
+from __future__ import annotations
+
+import typer
+
+from stages.profile import profile
+from stages.source import source
+from stages.target import target
+
+app = typer.Typer(
+    help="PEARL pipeline stages (run through `dvc repro`; each reads params.yaml).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command()(source)
+app.command()(target)
+app.command()(profile)
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,30 @@
+"""Helpers shared by the stage commands: config loading and friendly failures."""
+
+from __future__ import annotations
+
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import typer
+
+from pipeline.artifacts import ArtifactError
+from pipeline.config import Config, ConfigError, load_config
+from pipeline.envs.metaworld import UnknownTaskError
+
+PARAMS_OPTION = typer.Option(Path("params.yaml"), "--params", help="params file to validate and read")
+
+
+@contextmanager
+def friendly_errors() -> Iterator[None]:
+    """Turn the project's expected errors into one clear line and exit code 2 (no traceback)."""
+    try:
+        yield
+    except (ConfigError, ArtifactError, UnknownTaskError) as err:
+        typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
+        sys.exit(2)
+
+
+def config(params: Path) -> Config:
+    return load_config(params)
