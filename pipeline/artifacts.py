@@ -168,6 +168,7 @@ def write_store(path: Path | str, kind: str, arrays: Mapping[str, np.ndarray], a
     validate(kind, arrays, origin=str(path))
     meta = _jsonable({**attrs, "kind": kind, "schema_version": SCHEMA_VERSION, "arrays": sorted(arrays)})
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_leftovers(path)
     tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
     try:
         group = zarr.open_group(zarr.storage.LocalStore(str(tmp)), mode="w", zarr_format=3)
@@ -182,6 +183,17 @@ def write_store(path: Path | str, kind: str, arrays: Mapping[str, np.ndarray], a
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return path
+
+
+def _remove_leftovers(path: Path) -> None:
+    """Delete temporary siblings a killed writer left behind (one writer per path: DVC's lock)."""
+    for stale in path.parent.glob(f".{path.name}.tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    olds = sorted(path.parent.glob(f".{path.name}.old-*"))
+    if olds and not path.exists():  # killed between the two renames of _publish: restore
+        os.replace(olds.pop(), path)
+    for stale in olds:
+        shutil.rmtree(stale, ignore_errors=True)
 
 
 def _publish(tmp: Path, path: Path) -> None:
