@@ -11,8 +11,11 @@ Schemas (``kind`` attribute):
 * ``target``: offline dataset ``observations (N, d)``, ``actions (N, a)``, ``rewards (N,)``,
   ``success, terminals, timeouts (N,)``, ``episode_id (N,)``; candidate segments
   ``segment_start (K,)`` with ``segment_length`` in attrs.
+  PEBBLE stores add its queried pairs ``query_first, query_second (Q,)`` (indices into
+  ``segment_start``) and their scripted ``query_label (Q,)``.
 * ``labels``: ``first, second (P,)`` (indices into the target's segments), ``label (P,)`` in
   {0, 0.5, 1}, ``raw_score (P,)``, ``oracle_label (P,)``.
+* ``rewards``: relabelled target rewards per seed ``raw, normalised (S, N)``, ``scale, seeds (S,)``.
 
 Label convention everywhere (the paper's): 1 means the *second* segment is preferred.
 """
@@ -86,12 +89,29 @@ SCHEMAS: dict[str, Schema] = {
             "segment_start": ArraySpec(1, "i", "K"),
         },
         required_attrs=("task", "segment_length", "obs_dim", "action_dim", "collector"),
-        optional_arrays={"quality_level": ArraySpec(1, "i", "N")},
+        optional_arrays={
+            "quality_level": ArraySpec(1, "i", "N"),
+            # PEBBLE's feedback buffer: pair p = (segment_start[query_first[p]], ...[query_second[p]])
+            "query_first": ArraySpec(1, "i", "Q"),
+            "query_second": ArraySpec(1, "i", "Q"),
+            "query_label": ArraySpec(1, "f", "Q"),
+        },
     ),
     "labels": Schema(
         kind="labels",
         arrays={**_PAIRS, "raw_score": ArraySpec(1, "f", "P"), "oracle_label": ArraySpec(1, "f", "P")},
         required_attrs=("method", "source_task", "target_task"),
+    ),
+    # reward@<run>: relabelled rewards of the target's offline dataset, one row per seed
+    "rewards": Schema(
+        kind="rewards",
+        arrays={
+            "raw": ArraySpec(2, "f", "S"),
+            "normalised": ArraySpec(2, "f", "S"),
+            "scale": ArraySpec(1, "f", "S"),
+            "seeds": ArraySpec(1, "i", "S"),
+        },
+        required_attrs=("model", "target_task", "labels", "segment_length"),
     ),
 }
 

@@ -66,6 +66,73 @@ class ScriptedTargetConfig(Section):
         return probs
 
 
+class PebbleBudget(Section):
+    """Env steps and scripted labels of one PEBBLE run (the paper's per-task budgets, App. C.2)."""
+
+    steps: int = Field(30_000, ge=100, le=10_000_000, description="environment steps of the run")
+    max_feedback: int = Field(500, ge=1, le=1_000_000, description="scripted labels queried in total")
+    reward_batch: int = Field(50, ge=1, le=100_000, description="pairs queried per feedback session")
+
+
+class PebbleConfig(Section):
+    """PEBBLE (Lee et al. 2021, BPref's Meta-World settings): SAC on a learned reward from scripted
+    preferences. The store's candidate segments are the queried ones (2 per label), so
+    ``target.num_segments`` applies to the scripted collector only."""
+
+    budget: PebbleBudget = PebbleBudget()
+    budgets: dict[str, PebbleBudget] = Field(default_factory=dict, description="per-task overrides of budget")
+    seed_steps: int = Field(1000, ge=1, le=1_000_000, description="uniform-random steps before any update")
+    unsup_steps: int = Field(9000, ge=0, le=10_000_000, description="state-entropy pre-training steps")
+    num_interact: int = Field(5000, ge=1, le=10_000_000, description="env steps between feedback sessions")
+    sampling: Literal["disagreement", "uniform"] = Field("disagreement", description="query selection")
+    large_batch: int = Field(10, ge=1, le=1000, description="disagreement: candidates = large_batch x reward_batch")
+    query_window: int = Field(100, ge=1, le=100_000, description="queries come from the last N episodes")
+    ensemble_size: int = Field(3, ge=1, le=32, description="reward MLPs")
+    reward_hidden_dim: int = Field(256, ge=1, le=4096)
+    reward_hidden_depth: int = Field(3, ge=1, le=16)
+    reward_lr: float = Field(0.0003, gt=0.0, le=1.0)
+    reward_train_batch: int = Field(128, ge=1, le=65536, description="pairs per reward gradient step")
+    reward_epochs: int = Field(10, ge=1, le=10_000, description="passes over the feedback per session")
+    reward_stop_accuracy: float = Field(0.97, gt=0.0, le=1.0, description="stop a session's training above this")
+    reset_updates: int = Field(100, ge=0, le=100_000, description="SAC updates right after the critic reset")
+    knn_k: int = Field(5, ge=1, le=100, description="k of the k-NN state-entropy reward")
+    eval_every: int = Field(10_000, ge=1, le=10_000_000, description="env steps between evaluations")
+    eval_episodes: int = Field(10, ge=1, le=1000, description="deterministic-policy episodes per evaluation")
+    checkpoint_every: int = Field(5000, ge=1, le=10_000_000, description="env steps between checkpoints")
+
+    def budget_for(self, task: str) -> PebbleBudget:
+        return self.budgets.get(task, self.budget)
+
+    @model_validator(mode="after")
+    def _labels_reachable(self) -> "PebbleConfig":
+        for name, b in {"budget": self.budget, **{f"budgets.{k}": v for k, v in self.budgets.items()}}.items():
+            if b.steps <= self.seed_steps + self.unsup_steps:
+                raise ValueError(f"{name}.steps={b.steps} leaves no step after seed_steps + unsup_steps")
+        for task in self.budgets:
+            _check_metaworld_task(task)
+        return self
+
+
+class SACConfig(Section):
+    """Soft actor-critic (BPref's Meta-World settings): tanh-Gaussian actor, twin critics with
+    target networks, learned temperature."""
+
+    hidden_dim: int = Field(256, ge=1, le=8192)
+    hidden_depth: int = Field(3, ge=1, le=16)
+    actor_lr: float = Field(0.0003, gt=0.0, le=1.0)
+    critic_lr: float = Field(0.0003, gt=0.0, le=1.0)
+    alpha_lr: float = Field(0.0001, gt=0.0, le=1.0)
+    init_temperature: float = Field(0.1, gt=0.0, le=100.0)
+    learnable_temperature: bool = True
+    batch_size: int = Field(512, ge=1, le=65536)
+    discount: float = Field(0.99, ge=0.0, le=1.0)
+    tau: float = Field(0.005, gt=0.0, le=1.0, description="Polyak rate of the target critics")
+    critic_target_update_every: int = Field(2, ge=1, le=10_000)
+    actor_update_every: int = Field(1, ge=1, le=10_000)
+    log_std_min: float = Field(-5.0, ge=-20.0, le=0.0)
+    log_std_max: float = Field(2.0, ge=0.0, le=20.0)
+
+
 class TargetConfig(Section):
     """Target offline dataset and its candidate segment set."""
 
@@ -74,6 +141,7 @@ class TargetConfig(Section):
     segment_length: int = Field(50, ge=2, le=500, description="H of the candidate segments")
     num_segments: int = Field(500, ge=2, le=10_000_000, description="candidate segments drawn for labelling")
     scripted: ScriptedTargetConfig = ScriptedTargetConfig()
+    pebble: PebbleConfig = PebbleConfig()
 
     @model_validator(mode="after")
     def _segments_fit(self) -> "TargetConfig":
@@ -82,6 +150,193 @@ class TargetConfig(Section):
                 f"segment_length={self.segment_length} exceeds episode_length={self.episode_length}"
             )
         return self
+
+
+class PTConfig(Section):
+    """Preference Transformer: architecture and training (paper Table 3; Kim et al. 2023).
+
+    RPT and PT+Semi share this architecture and schedule; they add the ``rpt`` / ``semi`` groups.
+    """
+
+    embed_dim: int = Field(256, ge=8, le=4096, description="token embedding (paper: 256)")
+    num_layers: int = Field(1, ge=1, le=24, description="causal GPT blocks")
+    num_heads: int = Field(4, ge=1, le=64, description="heads of the causal blocks")
+    pref_attn_dim: int = Field(256, ge=1, le=4096, description="query/key size of the preference attention layer")
+    dropout: float = Field(0.1, ge=0.0, lt=1.0, description="embedding, attention and residual dropout")
+    batch_size: int = Field(256, ge=1, le=65536, description="labelled pairs per step")
+    epochs: int = Field(100, ge=1, le=1_000_000, description="passes over the training pairs")
+    lr: float = Field(1.0e-4, gt=0.0, le=1.0, description="AdamW peak learning rate")
+    weight_decay: float = Field(1.0e-4, ge=0.0, le=1.0)
+    betas: tuple[float, float] = (0.9, 0.99)
+    warmup_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="share of steps of linear warm-up before the cosine decay")
+    holdout_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="labels held out to pick the best checkpoint")
+    eval_every: int = Field(1, ge=1, le=100000, description="epochs between held-out evaluations")
+    relabel_batch: int = Field(1024, ge=1, le=1_000_000, description="windows per relabelling forward pass")
+
+    @model_validator(mode="after")
+    def _heads_divide(self) -> "PTConfig":
+        if self.embed_dim % self.num_heads or self.embed_dim % 2:
+            raise ValueError(f"embed_dim={self.embed_dim} must be even and divisible by num_heads={self.num_heads}")
+        return self
+
+
+class RPTConfig(Section):
+    """Robust PT (paper Eq. 7-10): Gaussian per-step rewards, sampled-reward CE and an entropy floor."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, populate_by_name=True)
+
+    lambda_: float = Field(0.1, alias="lambda", ge=0.0, le=1000.0, description="weight of the sampled-reward CE")
+    alpha: float = Field(0.01, ge=0.0, le=1000.0, description="weight of the entropy floor")
+    eta: float = Field(100.0, ge=-1.0e6, le=1.0e6, description="entropy margin (nats)")
+    samples: int = Field(5, ge=1, le=1000, description="K reparameterised reward samples per pair")
+    entropy_reduction: Literal["sum", "mean"] = Field(
+        "sum", description="sum: joint entropy of the segment's per-step Gaussians; mean: per-step entropy"
+    )
+    aggregate: Literal["sum", "mean"] = Field("sum", description="segment score: sum (Bradley-Terry, Eq. 1) or mean of per-step rewards")
+    min_log_var: float = Field(-10.0, ge=-30.0, le=0.0, description="soft lower bound of the log-variance")
+    max_log_var: float = Field(10.0, ge=0.0, le=30.0, description="soft upper bound of the log-variance")
+
+
+class SemiConfig(Section):
+    """PT+Semi (SURF): pseudo-labels for unlabelled target pairs the model is confident about."""
+
+    tau: float = Field(0.99, gt=0.5, lt=1.0, description="confidence threshold of a pseudo-label")
+    lambda_semi: float = Field(1.0, ge=0.0, le=1000.0, description="weight of the pseudo-label CE")
+    unlabeled_batch: int = Field(256, ge=1, le=65536, description="unlabelled pairs drawn per step")
+
+
+class IQLConfig(Section):
+    """Implicit Q-learning (Kostrikov et al. 2022) with the paper's Table 4 settings; every seed of
+    a run trains in one batched model (pipeline/rl/iql.py)."""
+
+    hidden: tuple[int, ...] = Field((256, 256), min_length=1, description="actor, critic and value MLP widths")
+    learning_rate: float = Field(3e-4, gt=0.0, le=1.0, description="Adam, all three networks")
+    actor_schedule: Literal["cosine", "constant"] = Field("cosine", description="IQL decays the actor's rate to 0 over `steps`")
+    discount: float = Field(0.99, ge=0.0, le=1.0)
+    expectile: float = Field(0.7, gt=0.0, lt=1.0, description="tau of the value's expectile regression")
+    temperature: float = Field(3.0, ge=0.0, le=1000.0, description="beta of the advantage weights (3.0 Meta-World, 0.5 Robomimic)")
+    max_weight: float = Field(100.0, gt=0.0, le=1e6, description="exp-advantage weights are clipped here (as IQL)")
+    dropout: float = Field(0.0, ge=0.0, lt=1.0, description="actor dropout (0 Meta-World, 0.1 Robomimic)")
+    tau: float = Field(0.005, gt=0.0, le=1.0, description="Polyak rate of the target critics")
+    steps: int = Field(5000, ge=1, le=100_000_000, description="gradient steps")
+    batch_size: int = Field(256, ge=1, le=65536, description="transitions per seed per step")
+    eval_interval: int = Field(1000, ge=1, le=100_000_000, description="steps between learning-curve evaluations")
+    normalise_ground_truth: bool = Field(True, description="scale true rewards by episode_length / (max return - min return), as IQL")
+    threads: int = Field(1, ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
+
+
+class EvalConfig(Section):
+    """Deterministic-policy evaluation on seeded environments (pipeline/evaluate.py)."""
+
+    episodes: int = Field(50, ge=1, le=100_000, description="final-evaluation episodes per seed")
+    curve_episodes: int = Field(10, ge=1, le=100_000, description="episodes per seed at each learning-curve point")
+    num_envs: int = Field(10, ge=1, le=1024, description="environments stepped together (batched inference)")
+    episode_length: int = Field(500, ge=1, le=500, description="steps per evaluation episode")
+    env_seed: int = Field(1_000_000, ge=0, le=2**31 - 1, description="episode k runs on env seed env_seed + k")
+
+
+class VideoConfig(Section):
+    """Off-screen rollout videos of the final policy (pipeline/video.py)."""
+
+    enabled: bool = Field(True, description="false in tests and CI")
+    episodes: int = Field(2, ge=1, le=100)
+    seed_index: int = Field(0, ge=0, le=1000, description="which seed of the run (index into its seeds)")
+    frame_every: int = Field(4, ge=1, le=100, description="render every Nth step")
+    size: int = Field(240, ge=16, le=2048, description="frame width = height in pixels")
+    camera: str = Field("corner", min_length=1, description="Meta-World camera name")
+    fps: int = Field(15, ge=1, le=120)
+    format: Literal["gif", "mp4"] = Field("gif", description="mp4 needs imageio-ffmpeg")
+    backend: Literal["auto", "osmesa", "egl"] = Field("auto", description="MUJOCO_GL; auto = egl with CUDA, else osmesa")
+
+
+CostName = Literal["euclidean", "cosine"]
+ActionFeature = Literal["magnitude", "smoothness", "autocorrelation", "spread"]
+LabelMethod = Literal["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed"]
+
+
+class CPAConfig(Section):
+    """Cross-task Preference Alignment (pipeline/labels/cpa.py) and the target pairs all label methods share.
+
+    Pairs: K-means over the target's candidate segments (flattened (obs, action) of H steps), then
+    each step draws ``batch_size / clusters`` segments from every cluster and labels all pairs
+    j < j' of the batch. Solver: entropic Gromov-Wasserstein (the paper's Algorithm 1, POT's PGD
+    scheme) on intra-task costs divided by their max, with log-domain Sinkhorn; a plan that is
+    non-finite or misses a marginal by more than ``marginal_tol`` is rejected and its batch redrawn.
+    One setting for every pair (nothing here is tuned per pair).
+    """
+
+    clusters: int = Field(2, ge=2, le=64, description="K-means clusters over the target segments (paper: 2)")
+    batch_size: int = Field(4, ge=2, le=256, description="N: target segments per GW problem (paper: 4)")
+    kmeans_restarts: int = Field(10, ge=1, le=1000, description="K-means n_init")
+    normalise: Literal["standard", "none"] = Field(
+        "standard", description="standard: z-score every obs/action channel with the task's own segment statistics")
+    cost: CostName = Field("euclidean", description="distance between flattened segments (paper: euclidean)")
+    epsilon: float = Field(0.05, gt=0.0, le=10.0, description="entropic regularisation (costs are scaled to [0, 1])")
+    max_iter: int = Field(200, ge=1, le=100_000, description="outer GW iterations")
+    tol: float = Field(1e-9, gt=0.0, le=1.0, description="outer stop: Frobenius change of the plan")
+    sinkhorn_max_iter: int = Field(1000, ge=10, le=1_000_000)
+    sinkhorn_tol: float = Field(1e-6, gt=0.0, le=1.0, description="relative row-marginal violation")
+    marginal_tol: float = Field(1e-3, gt=0.0, le=1.0, description="reject plans whose marginals are off by more (relative)")
+    threshold: float = Field(0.5, ge=0.0, le=1.0, description="binarise the min-max normalised score here")
+    max_failure_fraction: float = Field(0.5, ge=0.0, le=1.0, description="give up when more problems fail than this")
+
+    @model_validator(mode="after")
+    def _batch_splits(self) -> "CPAConfig":
+        if self.batch_size % self.clusters:
+            raise ValueError(f"batch_size={self.batch_size} must be a multiple of clusters={self.clusters}")
+        return self
+
+
+class NoKnobsConfig(Section):
+    """A label method without knobs of its own (it reads only ``cpa`` and ``labels.num_labels``)."""
+
+
+class FusedCPAConfig(Section):
+    """cpa_fused: fused GW, the GW term plus a cross-task cost on action-only segment features."""
+
+    alpha: float = Field(0.5, ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the action cost")
+    action_features: tuple[ActionFeature, ...] = Field(
+        ("magnitude", "smoothness", "autocorrelation", "spread"), min_length=1,
+        description="per segment: mean |a|, mean |a_t+1 - a_t|, lag-1 autocorrelation, per-dim std")
+
+
+class NoisyLabelsConfig(Section):
+    """noisy: the scripted oracle with a fraction of labels flipped (paper: 0.1, 0.2, 0.3)."""
+
+    flip_fraction: float = Field(0.1, ge=0.0, le=1.0)
+
+
+class MixedLabelsConfig(Section):
+    """mixed (few-shot): oracle_labels scripted labels, the rest CPA (paper: 0, 5, 10, 15, 20 of 100)."""
+
+    oracle_labels: int = Field(10, ge=0, le=10_000_000)
+
+
+class LabelsConfig(Section):
+    """labels@<source>-<target>-<method>: label sets on target segment pairs, and their accuracy."""
+
+    methods: tuple[LabelMethod, ...] = Field(("scripted", "similarity", "cpa", "cpa_fused"), min_length=1,
+                                             description="a DVC matrix axis")
+    num_labels: int = Field(100, ge=1, le=10_000_000, description="labels per set (paper: 100, 500 or 1000)")
+    num_labels_by_target: dict[str, int] = Field(default_factory=dict, description="per-target override of num_labels")
+    scripted: NoKnobsConfig = NoKnobsConfig()
+    similarity: NoKnobsConfig = NoKnobsConfig()
+    cpa: NoKnobsConfig = NoKnobsConfig()
+    cpa_fused: FusedCPAConfig = FusedCPAConfig()
+    noisy: NoisyLabelsConfig = NoisyLabelsConfig()
+    mixed: MixedLabelsConfig = MixedLabelsConfig()
+
+    @field_validator("num_labels_by_target")
+    @classmethod
+    def _known_targets(cls, counts: dict[str, int]) -> dict[str, int]:
+        for task, count in counts.items():
+            _check_metaworld_task(task)
+            if not isinstance(count, int) or count < 1:
+                raise ValueError(f"{task}: label count must be a positive integer, got {count!r}")
+        return counts
+
+    def count_for(self, target: str) -> int:
+        return self.num_labels_by_target.get(target, self.num_labels)
 
 
 class Config(Section):
@@ -94,6 +349,15 @@ class Config(Section):
     targets: tuple[str, ...] = Field(("window-open",), min_length=1, description="target tasks (a DVC matrix axis)")
     source: SourceConfig = SourceConfig()
     target: TargetConfig = TargetConfig()
+    cpa: CPAConfig = CPAConfig()
+    labels: LabelsConfig = LabelsConfig()
+    sac: SACConfig = SACConfig()
+    pt: PTConfig = PTConfig()
+    rpt: RPTConfig = RPTConfig()
+    semi: SemiConfig = SemiConfig()
+    iql: IQLConfig = IQLConfig()
+    eval: EvalConfig = EvalConfig()
+    video: VideoConfig = VideoConfig()
 
     @field_validator("sources", "targets")
     @classmethod

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import typer
 
+from stages.evaluate import evaluate
+from stages.policy import policy
 from stages.profile import profile
+from stages.reward import reward
 from stages.source import source
 from stages.target import target
 
@@ -17,6 +20,9 @@ app = typer.Typer(
 app.command()(source)
 app.command()(target)
 app.command()(profile)
+app.command()(reward)
+app.command()(policy)
+app.command()(evaluate)
 
 if __name__ == "__main__":
     app()

@@ -1,0 +1,127 @@
+"""Vectorised evaluation of a batch of deterministic policies (one per seed) on seeded environments.
+
+Episode ``k`` of every seed runs on the environment reseeded with ``env_seed + k`` (common random
+numbers across seeds and across runs), so the outcome of a (policy, episode) pair never depends on
+which pooled environment plays it or how many play at once. ``num_envs`` environments step
+together and one batched forward pass gives every seed's action for every live observation.
+Success is the task's success flag at any step; an episode stops at its first success.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.config import EvalConfig
+from pipeline.envs.metaworld import MetaWorldEnv
+
+BatchPolicy = Callable[[np.ndarray], np.ndarray]  # observations (S, M, d) -> actions (S, M, a)
+
+
+@dataclass
+class EvalResult:
+    success: np.ndarray  # (S, episodes) bool
+    steps: np.ndarray  # (S, episodes) steps played (first success, else the episode length)
+
+    @property
+    def success_rate(self) -> np.ndarray:
+        return self.success.mean(axis=1)
+
+    def summary(self) -> dict:
+        rates = self.success_rate
+        return {
+            "success": [float(r) for r in rates],
+            "success_mean": float(rates.mean()),
+            "success_std": float(rates.std()),  # population std over seeds, as the paper's tables
+            "episodes_per_seed": int(self.success.shape[1]),
+            "mean_steps": [float(s) for s in self.steps.mean(axis=1)],
+        }
+
+
+class EnvPool:
+    """``size`` environments of one task, built once (0.5 s each) and reused across evaluations."""
+
+    def __init__(self, task: str, size: int, episode_length: int):
+        self.task, self.episode_length = task, episode_length
+        self.envs = [MetaWorldEnv(task, seed=i, max_steps=episode_length) for i in range(size)]
+
+    def start(self, slot: int, env_seed: int) -> np.ndarray:
+        env = self.envs[slot]
+        env.env.seed(env_seed)  # reseeding equals a fresh env of that seed (checked in tests)
+        return env.reset()
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: EnvPool, env_seed: int, progress: bool = False) -> EvalResult:
+    """Play ``episodes`` episodes for each of ``num_seeds`` policies on the pool's environments."""
+    jobs = [(seed, k) for k in range(episodes) for seed in range(num_seeds)]
+    success = np.zeros((num_seeds, episodes), dtype=bool)
+    steps = np.zeros((num_seeds, episodes), dtype=np.int64)
+    live: dict[int, tuple[int, int, int]] = {}  # slot -> (seed, episode, t)
+    obs = np.zeros((len(pool.envs), pool.envs[0].obs_dim), dtype=np.float32)
+    next_job = 0
+    bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", disable=not progress)
+    while next_job < len(jobs) or live:
+        for slot in range(len(pool.envs)):
+            if slot not in live and next_job < len(jobs):
+                seed, k = jobs[next_job]
+                obs[slot] = pool.start(slot, env_seed + k)
+                live[slot], next_job = (seed, k, 0), next_job + 1
+        slots = sorted(live)
+        actions = policy(np.broadcast_to(obs[slots], (num_seeds, len(slots), obs.shape[1])))
+        for i, slot in enumerate(slots):
+            seed, k, t = live[slot]
+            step = pool.envs[slot].step(actions[seed, i])
+            obs[slot], t = step.obs, t + 1
+            if step.success or step.truncated or t >= pool.episode_length:
+                success[seed, k], steps[seed, k] = step.success, t
+                del live[slot]
+                bar.update()
+            else:
+                live[slot] = (seed, k, t)
+    bar.close()
+    return EvalResult(success, steps)
+
+
+def torch_policy(act: Callable[[torch.Tensor], torch.Tensor], device: str) -> BatchPolicy:
+    """Wrap a batched torch actor ``(S, M, d) -> (S, M, a)`` for :func:`evaluate_policies`."""
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return act(torch.as_tensor(np.ascontiguousarray(obs), device=device)).cpu().numpy()
+
+    return policy
+
+
+def random_policy(action_dim: int, seed: int) -> BatchPolicy:
+    """Uniform random actions: the floor every learned policy must beat."""
+    rng = np.random.default_rng(seed)
+    return lambda obs: rng.uniform(-1.0, 1.0, (*obs.shape[:2], action_dim)).astype(np.float32)
+
+
+def make_pool(task: str, cfg: EvalConfig, jobs: int) -> EnvPool:
+    return EnvPool(task, min(cfg.num_envs, jobs), cfg.episode_length)
+
+
+def write_curve(curve: list[dict], seeds: list[int], tsv: Path) -> tuple[Path, Path]:
+    """Learning curve for ``dvc plots``: TSV ``step, success_seed<s>..., success_mean`` and the
+    same rows (plus losses) as JSON beside it."""
+    tsv.parent.mkdir(parents=True, exist_ok=True)
+    header = ["step", *[f"success_seed{s}" for s in seeds], "success_mean"]
+    lines = ["\t".join(header)]
+    for row in curve:
+        lines.append("\t".join([str(row["step"]), *[f"{x:.4f}" for x in row["success"]], f"{np.mean(row['success']):.4f}"]))
+    tsv.write_text("\n".join(lines) + "\n")
+    rows = [{"step": r["step"], **{f"success_seed{s}": x for s, x in zip(seeds, r["success"])}, "success_mean": float(np.mean(r["success"])), **{f"{k}_mean": float(np.mean(v)) for k, v in r.items() if k not in ("step", "success")}} for r in curve]
+    js = tsv.with_suffix(".json")
+    js.write_text(json.dumps(rows, indent=1))
+    return tsv, js

@@ -1,0 +1,41 @@
+"""PT+Sim: transfer a label by segment similarity alone, no optimal transport.
+
+Definition. With the CPA features (flattened (obs, action) segments, each task z-scored with its
+own statistics) and the configured cost c (``cpa.cost``), a target pair (y_j, y_j') takes the
+label of the ordered source pair (x_i, x_i'), i != i', that minimises c(y_j, x_i) + c(y_j', x_i'):
+
+    z(y_j, y_j') = z_src(i*, i'*),   (i*, i'*) = argmin_{i != i'} c(y_j, x_i) + c(y_j', x_i'),
+
+with z_src(i', i) = 1 - z_src(i, i'); ties of the sum go to the lowest (i, i') in row-major order.
+Labels are already in {0, 0.5, 1}; the raw score is the same number. The pairs are CPA's pairs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.config import CPAConfig
+from pipeline.labels.cpa import CPAProblemSet, LabelSet, LabelingError, assemble, batches_needed, pairwise_cost
+
+
+def similarity_labels(problems: CPAProblemSet, num_labels: int, cfg: CPAConfig) -> LabelSet:
+    """Labels of the first ``num_labels`` CPA pairs by nearest source pair (see module docstring)."""
+    if problems.source_features.shape[1] != problems.target_features.shape[1]:
+        raise LabelingError(
+            f"similarity compares segments across tasks: feature sizes differ (source "
+            f"{problems.source_features.shape[1]}, target {problems.target_features.shape[1]}); obs_dim must match")
+    batches = problems.sampler.draw(batches_needed(num_labels, cfg.batch_size))
+    pairs = assemble(problems, batches, num_labels, None, np.zeros(0))
+    cost = pairwise_cost(problems.target_features, problems.source_features, cfg.cost)  # (K, M)
+    pairs.label = nearest_pair_labels(cost[pairs.first], cost[pairs.second], problems.prefs)
+    pairs.raw_score = pairs.label.astype(np.float64)
+    return pairs
+
+
+def nearest_pair_labels(cost_first: np.ndarray, cost_second: np.ndarray, prefs: np.ndarray) -> np.ndarray:
+    """``cost_first (P, M)``, ``cost_second (P, M)`` -> the label of each pair's closest source pair."""
+    total = cost_first[:, :, None] + cost_second[:, None, :]
+    count = prefs.shape[0]
+    total[:, np.arange(count), np.arange(count)] = np.inf  # a segment is never paired with itself
+    best = total.reshape(len(total), -1).argmin(axis=1)
+    return prefs[best // count, best % count].astype(np.float32)

@@ -1,0 +1,66 @@
+"""Relabel the target's offline dataset with a trained reward model, as PT does for IQL.
+
+Transition t of an episode gets the per-step reward (the mean branch for RPT) that the model
+predicts at t from the window of its previous H steps of the same episode, ``[t - H + 1, t]``. The
+first H - 1 steps of an episode have a shorter history: they read position t of the episode's
+first window ``[0, H - 1]``, which is the same thing because the trunk is causal (the state token
+of step t sees only steps <= t) and timesteps are positions within the window.
+
+Normalisation (PT's ``normalize`` for IQL on non-AntMaze tasks): ``r * L / (R_max - R_min)``
+with L the episode length and R the returns of the dataset's episodes under the raw reward.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from pipeline.reward.transformer import SeedEnsemble
+
+
+def window_starts(episode_id: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """For every transition: start index of its window and its position inside that window."""
+    n = len(episode_id)
+    change = np.flatnonzero(np.diff(episode_id) != 0) + 1
+    bounds = np.concatenate([[0], change, [n]])
+    starts, offsets = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    for begin, end in zip(bounds[:-1], bounds[1:]):
+        if end - begin < length:
+            raise ValueError(f"episode {episode_id[begin]} has {end - begin} steps, fewer than the window H={length}")
+        t = np.arange(begin, end)
+        starts[begin:end] = np.maximum(begin, t - length + 1)
+        offsets[begin:end] = t - starts[begin:end]
+    return starts, offsets
+
+
+@torch.no_grad()
+def predict_rewards(ens: SeedEnsemble, observations: np.ndarray, actions: np.ndarray, episode_id: np.ndarray,
+                    batch: int = 1024, device: str = "cpu", progress: bool = True) -> np.ndarray:
+    """Per-step rewards (S, N) of every transition, every seed at once, one window per unique start."""
+    length = ens.arch.segment_length
+    starts, offsets = window_starts(episode_id, length)
+    unique, inverse = np.unique(starts, return_inverse=True)
+    obs = torch.as_tensor(observations, device=device)
+    act = torch.as_tensor(actions, device=device)
+    steps = torch.arange(length, device=device)
+    ens.train(False)
+    per_window = []
+    for begin in tqdm(range(0, len(unique), batch), desc="relabel", unit="batch", disable=not progress):
+        index = torch.as_tensor(unique[begin : begin + batch], device=device)[:, None] + steps
+        per_window.append(ens(obs[index], act[index], shared_inputs=True)["reward"].cpu())
+    rewards = torch.cat(per_window, dim=1).numpy()  # (S, W, H)
+    return rewards[:, inverse, offsets].astype(np.float32)
+
+
+def normalise(rewards: np.ndarray, episode_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """PT's IQL scaling per seed: rewards (S, N) -> (normalised (S, N), scale (S,))."""
+    _, episode_index, counts = np.unique(episode_id, return_inverse=True, return_counts=True)
+    length = counts.max()
+    scales = []
+    for row in rewards:
+        returns = np.bincount(episode_index, weights=row.astype(np.float64))
+        spread = returns.max() - returns.min()
+        scales.append(length / spread if spread > 0 else 1.0)
+    scale = np.asarray(scales, dtype=np.float64)
+    return (rewards * scale[:, None]).astype(np.float32), scale.astype(np.float32)

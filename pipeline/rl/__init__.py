@@ -1,0 +1,1 @@
+"""Policy learning: offline IQL (batched over seeds) and online PEBBLE/SAC."""

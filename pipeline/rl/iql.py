@@ -1,0 +1,245 @@
+"""Implicit Q-learning (Kostrikov et al. 2022), all seeds of a run trained as one batched model.
+
+Follows the reference implementation (and PT's copy of it): expectile regression of V on the
+target critics' min Q, advantage-weighted regression of a Gaussian actor with tanh-squashed mean
+and state-independent log-std (weights ``exp(beta * A)`` clipped at ``max_weight``), twin critics
+regressed on ``r + gamma * V(s')``, Polyak-averaged target critics, a cosine-decayed actor rate.
+Update order per step as there: value, actor, critic, target.
+
+Seed ``s`` owns its initialisation, dropout and minibatch streams, and the batched losses are sums
+of per-seed losses, so seed ``s`` of a batched run equals seed ``s`` trained alone up to
+floating-point reassociation (tests/test_iql.py).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from pipeline.config import IQLConfig
+from pipeline.rl.nets import EnsembleMLP, repeat_members, seed_generators
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # IQL's policy bounds
+INIT_SALT, DROPOUT_SALT, BATCH_SALT = 11, 23, 37
+
+
+@dataclass
+class OfflineData:
+    """Transitions ``(s, a, r, s')`` on one device; rewards per seed ``(S, N)``."""
+
+    observations: torch.Tensor  # (N, d)
+    actions: torch.Tensor  # (N, a)
+    next_observations: torch.Tensor  # (N, d)
+    masks: torch.Tensor  # (N,) 0 where the episode terminated (never on Meta-World)
+    rewards: torch.Tensor  # (S, N)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def transition_index(episode_id: np.ndarray) -> np.ndarray:
+    """Steps whose successor is stored in the same episode (the last step of each has none)."""
+    return np.flatnonzero(episode_id[:-1] == episode_id[1:])
+
+
+def ground_truth_rewards(rewards: np.ndarray, episode_id: np.ndarray, normalise: bool) -> np.ndarray:
+    """The task's rewards, scaled as IQL does: ``episode_length / (max return - min return)``."""
+    rewards = rewards.astype(np.float32)
+    if not normalise:
+        return rewards
+    returns = np.bincount(episode_id, weights=rewards)
+    spread = returns.max() - returns.min()
+    if spread <= 0:
+        raise ValueError("ground-truth rewards: every episode has the same return, cannot normalise")
+    episode_length = np.bincount(episode_id).max()
+    return (rewards * (episode_length / spread)).astype(np.float32)
+
+
+def offline_data(arrays: dict[str, np.ndarray], rewards: np.ndarray, device: str) -> OfflineData:
+    """Build transitions from a target store's arrays and per-seed rewards ``(S, N)`` over its steps."""
+    if rewards.ndim != 2 or rewards.shape[1] != len(arrays["actions"]):
+        raise ValueError(f"rewards must have shape (seeds, {len(arrays['actions'])}), got {rewards.shape}")
+    idx = transition_index(arrays["episode_id"])
+    as_tensor = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    return OfflineData(
+        observations=as_tensor(arrays["observations"][idx]),
+        actions=as_tensor(arrays["actions"][idx]),
+        next_observations=as_tensor(arrays["observations"][idx + 1]),
+        masks=as_tensor(1.0 - arrays["terminals"][idx].astype(np.float32)),
+        rewards=as_tensor(rewards[:, idx]),
+    )
+
+
+class BatchedIQL(nn.Module):
+    """Actor, twin critics, target critics and value for ``len(seeds)`` independent seeds."""
+
+    def __init__(self, cfg: IQLConfig, seeds: Sequence[int], obs_dim: int, action_dim: int, device: str = "cpu"):
+        super().__init__()
+        self.cfg, self.seeds, self.device = cfg, [int(s) for s in seeds], device
+        n = len(self.seeds)
+        self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout)
+        self.log_std = nn.Parameter(torch.zeros(n, 1, action_dim))
+        self.critic = EnsembleMLP(n, 2, obs_dim + action_dim, cfg.hidden, 1)
+        self.value = EnsembleMLP(n, 1, obs_dim, cfg.hidden, 1)
+        init = seed_generators(self.seeds, INIT_SALT)  # CPU draws: identical on every device
+        for net in (self.actor, self.critic, self.value):
+            net.initialise(init)
+        self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
+        self.to(device)
+        self._dropout = seed_generators(self.seeds, DROPOUT_SALT, device) if cfg.dropout > 0 else None
+        self.actor_opt = torch.optim.Adam([*self.actor.parameters(), self.log_std], lr=cfg.learning_rate)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.learning_rate)
+        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.learning_rate)
+        decay = (lambda step: 0.5 * (1 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))) if cfg.actor_schedule == "cosine" else (lambda step: 1.0)
+        self.actor_sched = torch.optim.lr_scheduler.LambdaLR(self.actor_opt, decay)
+
+    @property
+    def num_seeds(self) -> int:
+        return len(self.seeds)
+
+    def _min_target_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        q = self.target_critic(repeat_members(torch.cat([obs, act], -1), 2))
+        return q.view(self.num_seeds, 2, -1).min(dim=1).values
+
+    def update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, mask: torch.Tensor, next_obs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One gradient step on a batch of shape ``(S, B, ...)``; returns per-seed losses ``(S,)``."""
+        cfg, n = self.cfg, self.num_seeds
+        with torch.no_grad():
+            target_q = self._min_target_q(obs, act)  # (S, B)
+
+        diff = target_q - self.value(obs).squeeze(-1)
+        weight = torch.where(diff > 0, cfg.expectile, 1 - cfg.expectile)
+        value_loss = (weight * diff.square()).mean(dim=1)
+        self._step(self.value_opt, value_loss)
+
+        with torch.no_grad():
+            value = self.value(obs).squeeze(-1)
+            adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
+        mean = torch.tanh(self.actor(obs, self._dropout))
+        std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
+        log_prob = torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
+        actor_loss = -(adv_weight * log_prob).mean(dim=1)
+        self._step(self.actor_opt, actor_loss)
+        self.actor_sched.step()
+
+        with torch.no_grad():
+            target = rew + cfg.discount * mask * self.value(next_obs).squeeze(-1)
+        q = self.critic(repeat_members(torch.cat([obs, act], -1), 2)).view(n, 2, -1)
+        critic_loss = (q - target.unsqueeze(1)).square().mean(dim=2).sum(dim=1)
+        self._step(self.critic_opt, critic_loss)
+
+        with torch.no_grad():
+            for tgt, src in zip(self.target_critic.parameters(), self.critic.parameters()):
+                tgt.lerp_(src, cfg.tau)
+        return {"value_loss": value_loss.detach(), "actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(), "adv_weight": adv_weight.mean(1)}
+
+    @staticmethod
+    def _step(opt: torch.optim.Optimizer, per_seed_loss: torch.Tensor) -> None:
+        """Sum over seeds: each seed's gradient is that of its own loss alone."""
+        opt.zero_grad(set_to_none=True)
+        per_seed_loss.sum().backward()
+        opt.step()
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions ``(S, M, a)`` for observations ``(S, M, d)`` (the Gaussian's mean)."""
+        return torch.tanh(self.actor(obs))
+
+
+class SeedBatcher:
+    """Minibatch indices ``(S, B)``, each seed from its own stream."""
+
+    def __init__(self, seeds: Sequence[int], size: int, batch: int):
+        self.rngs = [np.random.default_rng([int(s), BATCH_SALT]) for s in seeds]
+        self.size, self.batch = size, batch
+
+    def __call__(self) -> np.ndarray:
+        return np.stack([rng.integers(0, self.size, self.batch) for rng in self.rngs])
+
+
+Evaluator = Callable[[BatchedIQL], np.ndarray]  # model -> success rate per seed (S,)
+
+
+def train_iql(
+    model: BatchedIQL,
+    data: OfflineData,
+    steps: int,
+    eval_interval: int | None = None,
+    evaluate: Evaluator | None = None,
+    progress: bool = True,
+) -> list[dict]:
+    """Train for ``steps``; every ``eval_interval`` steps (and at the end) call ``evaluate`` and
+    record a learning-curve row ``{"step", "success": [per seed], losses...}``."""
+    if data.rewards.shape[0] != model.num_seeds:
+        raise ValueError(f"rewards hold {data.rewards.shape[0]} seeds, the model trains {model.num_seeds}")
+    batcher = SeedBatcher(model.seeds, len(data), model.cfg.batch_size)
+    seed_rows = torch.arange(model.num_seeds, device=data.rewards.device).unsqueeze(1)
+    curve: list[dict] = []
+    bar = tqdm(range(1, steps + 1), desc=f"IQL x{model.num_seeds} seeds", unit="step", disable=not progress, mininterval=2)
+    for step in bar:
+        idx = torch.as_tensor(batcher(), device=data.rewards.device)
+        losses = model.update(data.observations[idx], data.actions[idx], data.rewards[seed_rows, idx], data.masks[idx], data.next_observations[idx])
+        if evaluate is not None and eval_interval and (step % eval_interval == 0 or step == steps):
+            success = evaluate(model)
+            curve.append({"step": step, "success": [float(x) for x in success], **{k: v.tolist() for k, v in losses.items()}})
+            bar.set_postfix(success=f"{np.mean(success):.2f}")
+    return curve
+
+
+def checkpoint(model: BatchedIQL, meta: dict) -> dict:
+    """Everything needed to rebuild the policy: weights, config, seeds, dimensions, provenance."""
+    return {"state": {k: v.cpu() for k, v in model.state_dict().items()}, "cfg": model.cfg.model_dump(mode="json"), "seeds": model.seeds, "meta": meta}
+
+
+def load_policy(ckpt: dict, device: str = "cpu") -> BatchedIQL:
+    cfg = IQLConfig.model_validate(_tuples(ckpt["cfg"]))
+    model = BatchedIQL(cfg, ckpt["seeds"], ckpt["meta"]["obs_dim"], ckpt["meta"]["action_dim"], device)
+    model.load_state_dict(ckpt["state"])
+    return model.eval()
+
+
+def _tuples(value):
+    return {k: _tuples(v) for k, v in value.items()} if isinstance(value, dict) else tuple(value) if isinstance(value, list) else value
+
+
+# ----------------------------------------------------------------------------------------------
+# A whole policy run: rewards, batched training with periodic evaluation, checkpoint metadata.
+
+REWARD_SOURCES = ("ground-truth", "constant")
+
+
+def resolve_rewards(spec: str, arrays: dict[str, np.ndarray], seeds: Sequence[int], cfg: IQLConfig) -> tuple[np.ndarray, dict]:
+    """Per-seed rewards ``(S, N)`` from ``ground-truth``, ``constant`` (the label-free control:
+    zero everywhere, so IQL reduces to behaviour cloning of the whole dataset) or a rewards store
+    written by the reward stage (already normalised there, rows matched to ``seeds``)."""
+    n, s = len(arrays["actions"]), len(seeds)
+    if spec == "ground-truth":
+        row = ground_truth_rewards(arrays["rewards"], arrays["episode_id"], cfg.normalise_ground_truth)
+        return np.tile(row, (s, 1)), {"rewards": "ground-truth", "normalised": cfg.normalise_ground_truth}
+    if spec == "constant":
+        return np.zeros((s, n), dtype=np.float32), {"rewards": "constant", "value": 0.0}
+    return _stored_rewards(spec, n, seeds)
+
+
+def _stored_rewards(path: str, n: int, seeds: Sequence[int]) -> tuple[np.ndarray, dict]:
+    from pipeline.artifacts import SCHEMAS, ArtifactError, read_store
+
+    if "rewards" not in SCHEMAS:
+        raise ArtifactError(f"--rewards {path}: this checkout has no 'rewards' artifact schema (reward stage missing)")
+    store = read_store(path, "rewards")
+    rewards = store["rewards"]
+    if rewards.ndim != 2 or rewards.shape[1] != n:
+        raise ArtifactError(f"{path}: rewards have shape {rewards.shape}, the target store has {n} transitions")
+    stored_seeds = [int(x) for x in store.attrs.get("seeds", range(rewards.shape[0]))]
+    missing = [x for x in seeds if x not in stored_seeds]
+    if missing:
+        raise ArtifactError(f"{path}: no reward model for seeds {missing} (store has seeds {stored_seeds})")
+    rows = [stored_seeds.index(x) for x in seeds]
+    return rewards[rows].astype(np.float32), {"rewards": str(path), "reward_params": store.attrs.get("params")}

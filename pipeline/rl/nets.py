@@ -1,0 +1,84 @@
+"""Ensemble networks: one independent MLP per member, evaluated for all members in one batched matmul.
+
+Every tensor carries the member dimension first: inputs ``(E, B, d)``, weights ``(E, d_in, d_out)``.
+Members never mix: losses are summed over members, so each member's gradient (and, with an
+element-wise optimiser such as Adam, each member's update) is exactly what it would be alone.
+Initialisation and dropout masks come from one ``torch.Generator`` per *seed*, so a seed's networks
+do not depend on which other seeds share the batch (tested in tests/test_iql.py).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class EnsembleLinear(nn.Module):
+    """``members`` independent affine maps ``x[e] @ W[e] + b[e]``."""
+
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.members, self.in_features, self.out_features = members, in_features, out_features
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features))
+
+    def initialise_member(self, member: int, generator: torch.Generator) -> None:
+        """nn.Linear's default: U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weight and bias."""
+        bound = 1.0 / math.sqrt(self.in_features)
+        with torch.no_grad():
+            for param in (self.weight, self.bias):
+                values = torch.rand(param.shape[1:], generator=generator, dtype=param.dtype)
+                param[member].copy_((values * 2 - 1) * bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class EnsembleMLP(nn.Module):
+    """ReLU MLP per member; ``copies`` members per seed (2 for twin critics), laid out seed-major."""
+
+    def __init__(self, seeds: int, copies: int, in_dim: int, hidden: Sequence[int], out_dim: int, dropout: float = 0.0):
+        super().__init__()
+        self.seeds, self.copies, self.dropout = seeds, copies, dropout
+        dims = [in_dim, *hidden, out_dim]
+        self.layers = nn.ModuleList(EnsembleLinear(seeds * copies, a, b) for a, b in zip(dims[:-1], dims[1:]))
+
+    def initialise(self, generators: Sequence[torch.Generator]) -> None:
+        """Draw seed ``s``'s members from ``generators[s]``, layer by layer, copy by copy."""
+        for seed, gen in enumerate(generators):
+            for copy in range(self.copies):
+                for layer in self.layers:
+                    layer.initialise_member(seed * self.copies + copy, gen)
+
+    def forward(self, x: torch.Tensor, dropout_generators: Sequence[torch.Generator] | None = None) -> torch.Tensor:
+        """``x``: ``(seeds * copies, B, in_dim)``; dropout only when generators are given (training)."""
+        for i, layer in enumerate(self.layers):
+            x = layer(x)
+            if i < len(self.layers) - 1:
+                x = torch.relu(x)
+                if self.dropout > 0 and dropout_generators is not None:
+                    x = x * self._dropout_mask(x, dropout_generators)
+        return x
+
+    def _dropout_mask(self, x: torch.Tensor, generators: Sequence[torch.Generator]) -> torch.Tensor:
+        """Inverted dropout with one mask stream per seed (so masks do not depend on batch mates)."""
+        keep = 1.0 - self.dropout
+        per_member = x.shape[1:]
+        masks = [
+            torch.rand(per_member, generator=generators[m // self.copies], device=x.device) < keep
+            for m in range(x.shape[0])
+        ]
+        return torch.stack(masks).to(x.dtype) / keep
+
+
+def repeat_members(x: torch.Tensor, copies: int) -> torch.Tensor:
+    """``(S, B, d)`` -> ``(S * copies, B, d)``, seed-major, to feed a ``copies``-member-per-seed MLP."""
+    return x.repeat_interleave(copies, dim=0) if copies > 1 else x
+
+
+def seed_generators(seeds: Sequence[int], salt: int, device: str | torch.device = "cpu") -> list[torch.Generator]:
+    """One generator per seed; ``salt`` separates streams (initialisation vs dropout)."""
+    return [torch.Generator(device=device).manual_seed(int(s) * 1_000_003 + salt) for s in seeds]

@@ -1,0 +1,81 @@
+"""Off-screen rollout videos of one seed's deterministic policy.
+
+MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when the first renderer is created, so it is set
+here, right before rendering, and nowhere else: ``osmesa`` (software, needs the system package
+``libosmesa6``) on CPU, ``egl`` (``libegl1``) with CUDA. A value the user already exported wins.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from pipeline.config import VideoConfig
+from pipeline.envs.metaworld import MetaWorldEnv
+from pipeline.evaluate import BatchPolicy
+
+
+def select_backend(cfg: VideoConfig) -> str:
+    if cfg.backend != "auto":
+        return cfg.backend
+    import torch
+
+    return "egl" if torch.cuda.is_available() else "osmesa"
+
+
+def rollout_frames(policy: BatchPolicy, seed_index: int, num_seeds: int, task: str, env_seed: int, episode_length: int, cfg: VideoConfig) -> tuple[list[np.ndarray], list[bool]]:
+    """Frames of ``cfg.episodes`` episodes (each ends 10 frames after its first success)."""
+    os.environ.setdefault("MUJOCO_GL", select_backend(cfg))
+    env = MetaWorldEnv(task, seed=env_seed, max_steps=episode_length)
+    frames, successes = [], []
+    try:
+        for k in range(cfg.episodes):
+            env.env.seed(env_seed + k)
+            obs, done, succeeded, tail = env.reset(), False, False, 10 * cfg.frame_every
+            t = 0
+            while not done and tail > 0:
+                batch = np.zeros((num_seeds, 1, obs.shape[0]), dtype=np.float32)
+                batch[seed_index, 0] = obs
+                step = env.step(policy(batch)[seed_index, 0])
+                obs, done, t = step.obs, step.truncated, t + 1
+                succeeded |= step.success
+                tail -= succeeded
+                if t % cfg.frame_every == 0:
+                    frames.append(_resize(env.render(camera=cfg.camera), cfg.size))
+            successes.append(bool(succeeded))
+    finally:
+        env.close()
+    return frames, successes
+
+
+def _resize(frame: np.ndarray, size: int) -> np.ndarray:
+    return np.asarray(Image.fromarray(frame).resize((size, size), Image.BILINEAR))
+
+
+def write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
+    """GIF through Pillow; MP4 through imageio's ffmpeg plugin (``pip install imageio-ffmpeg``)."""
+    import imageio.v3 as iio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not frames:
+        raise ValueError(f"{path}: no frames to write")
+    if path.suffix == ".gif":
+        iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
+    else:
+        try:
+            iio.imwrite(path, np.stack(frames), fps=fps, codec="libx264")
+        except Exception as err:  # imageio raises several types when no ffmpeg backend exists
+            raise RuntimeError(f"{path}: cannot write MP4 ({err}); install imageio-ffmpeg or set video.format: gif") from None
+    return path
+
+
+def record_video(policy: BatchPolicy, num_seeds: int, task: str, env_seed: int, episode_length: int, cfg: VideoConfig, path: Path) -> dict:
+    """Render and write the rollouts; return what the report needs to link them."""
+    if cfg.seed_index >= num_seeds:
+        raise ValueError(f"video.seed_index={cfg.seed_index} but the run has only {num_seeds} seeds")
+    frames, successes = rollout_frames(policy, cfg.seed_index, num_seeds, task, env_seed, episode_length, cfg)
+    write_video(frames, path, cfg.fps)
+    return {"path": str(path), "frames": len(frames), "seed_index": cfg.seed_index, "episode_success": successes}

@@ -1,0 +1,73 @@
+"""policy@<run>: IQL on the target dataset with one run's rewards, all seeds batched in one model."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+
+from stages.common import PARAMS_OPTION, config, friendly_errors
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0,1,2`` or a range ``0-4``; duplicates are an error (they would train twice the same)."""
+    try:
+        seeds: list[int] = []
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
+    except ValueError:
+        raise typer.BadParameter(f"--seeds {text!r}: expected comma-separated integers or a range like 0-4") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise typer.BadParameter(f"--seeds {text!r}: need distinct non-negative seeds")
+    return seeds
+
+
+def policy(
+    target: Path = typer.Option(..., "--target", help="target store, e.g. data/target/window-open.zarr"),
+    rewards: str = typer.Option(..., "--rewards", help="rewards store data/rewards/<run>/rewards.zarr | ground-truth | constant (label-free control)"),
+    seeds: str = typer.Option("0", "--seeds", help="seeds trained together, e.g. 0,1,2,3,4 or 0-4"),
+    out: Path = typer.Option(..., "--out", help="output directory (policy.pt, train.json); its name is the run's name"),
+    curves: Path = typer.Option(None, "--curves", help="learning-curve TSV for dvc plots (default reports/curves/<run>.tsv; JSON beside)"),
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Train IQL for every seed at once with periodic evaluation (params: seed, device, iql, eval)."""
+    with friendly_errors():
+        import torch
+
+        from pipeline.artifacts import read_store
+        from pipeline.config import resolve_device, to_params
+        from pipeline.evaluate import evaluate_policies, make_pool, torch_policy, write_curve
+        from pipeline.rl.iql import BatchedIQL, checkpoint, offline_data, resolve_rewards, train_iql
+
+        cfg, seed_list = config(params), parse_seeds(seeds)
+        if cfg.iql.threads:
+            torch.set_num_threads(cfg.iql.threads)
+        device = resolve_device(cfg.device)
+        store = read_store(target, "target")
+        reward_matrix, reward_meta = resolve_rewards(rewards, store.arrays, seed_list, cfg.iql)
+        data = offline_data(store.arrays, reward_matrix, device)
+        model = BatchedIQL(cfg.iql, seed_list, store.attrs["obs_dim"], store.attrs["action_dim"], device)
+        task, n = store.attrs["task"], len(seed_list)
+        pool = make_pool(task, cfg.eval, n * cfg.eval.curve_episodes)
+
+        def evaluate(m: BatchedIQL):
+            return evaluate_policies(torch_policy(m.act, device), n, cfg.eval.curve_episodes, pool, cfg.eval.env_seed).success_rate
+
+        start = time.perf_counter()
+        curve = train_iql(model, data, cfg.iql.steps, cfg.iql.eval_interval, evaluate)
+        elapsed = time.perf_counter() - start
+        pool.close()
+
+        meta = {"task": task, "target": str(target), "obs_dim": store.attrs["obs_dim"], "action_dim": store.attrs["action_dim"], **reward_meta,
+                "params": {"seed": cfg.seed, "device": cfg.device, "iql": to_params(cfg.iql), "eval": to_params(cfg.eval)}}
+        out.mkdir(parents=True, exist_ok=True)
+        torch.save(checkpoint(model, meta), out / "policy.pt")
+        tsv, js = write_curve(curve, seed_list, curves or Path(f"reports/curves/{out.name}.tsv"))
+        summary = {"run": out.name, "seeds": seed_list, "steps": cfg.iql.steps, "train_seconds": elapsed, "device": device,
+                   "final_curve_success": curve[-1]["success"] if curve else None, **meta}
+        (out / "train.json").write_text(json.dumps(summary, indent=2, default=str))
+        typer.echo(f"wrote {out / 'policy.pt'}, {tsv}, {js}: {n} seeds x {cfg.iql.steps} steps in {elapsed:.0f} s; "
+                   f"last curve success {curve[-1]['success'] if curve else '-'}")

@@ -1,0 +1,91 @@
+"""Vectorised evaluation on the real simulator: seeded, deterministic, independent of the pool width."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from metaworld.policies import SawyerWindowOpenV3Policy
+
+from pipeline.config import EvalConfig, VideoConfig
+from pipeline.envs.metaworld import MetaWorldEnv
+from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, write_curve
+
+TASK = "window-open"
+# the window-open expert reads only the hand and window positions, which the goal-hidden
+# observation keeps; it succeeds after 80-95 steps, so a 90-step episode sometimes fails
+SHORT = 90
+
+
+def expert_batch_policy(gains: list[float]):
+    """Seed s plays the scripted expert with its action scaled by ``gains[s]`` (0 = stand still)."""
+    expert = SawyerWindowOpenV3Policy()
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        actions = np.zeros((*obs.shape[:2], 4), dtype=np.float32)
+        for s, gain in enumerate(gains):
+            for m in range(obs.shape[1]):
+                actions[s, m] = gain * np.clip(expert.get_action(obs[s, m].astype(np.float64)), -1, 1)
+        return actions
+
+    return policy
+
+
+def test_reseeded_env_equals_fresh_env():
+    pool = EnvPool(TASK, size=1, episode_length=SHORT)
+    pool.start(0, 123)
+    for _ in range(20):
+        pool.envs[0].step(np.ones(4, np.float32))
+    again = pool.start(0, 7)
+    fresh = MetaWorldEnv(TASK, seed=7).reset()
+    np.testing.assert_array_equal(again, fresh)
+    assert not np.array_equal(pool.start(0, 8), fresh), "different seeds should place the window differently"
+
+
+def test_evaluation_is_deterministic_and_pool_independent():
+    policy = expert_batch_policy([1.0, 0.0])
+    wide = EnvPool(TASK, 5, SHORT)  # evaluated twice: a reused pool must give the same result
+    runs = [evaluate_policies(policy, 2, 6, pool, env_seed=0) for pool in (EnvPool(TASK, 2, SHORT), wide, wide)]
+    for other in runs[1:]:
+        np.testing.assert_array_equal(runs[0].success, other.success)
+        np.testing.assert_array_equal(runs[0].steps, other.steps)
+    success = runs[0].success
+    assert 0 < success[0].sum() < 6, f"expert on 90-step episodes should sometimes fail: {success[0]}"
+    assert not success[1].any(), "a policy that never moves cannot open the window"
+    assert (runs[0].steps[0][success[0]] < SHORT).all()  # episodes stop at their first success
+
+
+def test_random_policy_fails_and_summary_fields():
+    result = evaluate_policies(random_policy(4, seed=0), 3, 2, EnvPool(TASK, 3, 60), env_seed=0)
+    summary = result.summary()
+    assert summary["success"] == [0.0, 0.0, 0.0] and summary["episodes_per_seed"] == 2
+    assert summary["success_mean"] == 0.0 and summary["success_std"] == 0.0
+
+
+def test_curve_files(tmp_path):
+    curve = [{"step": 10, "success": [0.0, 0.5], "actor_loss": [1.0, 2.0]}, {"step": 20, "success": [1.0, 0.5], "actor_loss": [0.5, 0.5]}]
+    tsv, js = write_curve(curve, [3, 4], tmp_path / "c.tsv")
+    lines = tsv.read_text().splitlines()
+    assert lines[0].split("\t") == ["step", "success_seed3", "success_seed4", "success_mean"]
+    assert lines[2].split("\t") == ["20", "1.0000", "0.5000", "0.7500"]
+    rows = json.loads(js.read_text())
+    assert rows[0]["success_mean"] == 0.25 and rows[0]["actor_loss_mean"] == 1.5
+
+
+def test_video_gif(tmp_path):
+    from PIL import Image
+
+    from pipeline.video import record_video
+
+    cfg = VideoConfig(episodes=1, frame_every=15, size=64, fps=5)
+    info = record_video(expert_batch_policy([0.0, 1.0]), 2, TASK, 0, 45, cfg.model_copy(update={"seed_index": 1}), tmp_path / "v.gif")
+    with Image.open(tmp_path / "v.gif") as gif:
+        assert gif.n_frames == info["frames"] == 3 and gif.size == (64, 64)
+    with pytest.raises(ValueError, match="seed_index"):
+        record_video(expert_batch_policy([1.0]), 1, TASK, 0, 45, cfg.model_copy(update={"seed_index": 1}), tmp_path / "w.gif")
+
+
+def test_eval_config_bounds():
+    with pytest.raises(ValueError):
+        EvalConfig(episode_length=501)

@@ -1,0 +1,97 @@
+"""PT / RPT models: learning a known reward, checkpoints, batched seeds, relabelling windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.config import PTConfig, RPTConfig, SemiConfig
+from pipeline.labels.teacher import pair_labels
+from pipeline.reward.relabel import normalise, predict_rewards, window_starts
+from pipeline.reward.train import PreferenceData, train_ensemble
+from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model, load_checkpoint, save_checkpoint
+
+H = 8
+
+
+def synthetic(num_segments: int, num_pairs: int, seed: int = 0) -> PreferenceData:
+    """Random segments whose true per-step reward is the first observation coordinate."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(num_segments, H, 3)).astype(np.float32)
+    act = rng.normal(size=(num_segments, H, 2)).astype(np.float32)
+    ret = obs[..., 0].sum(-1)
+    first = rng.integers(0, num_segments, num_pairs)
+    second = (first + rng.integers(1, num_segments, num_pairs)) % num_segments
+    label = pair_labels(ret[first], ret[second])
+    return PreferenceData(obs, act, ret, first, second, label, label)
+
+
+TINY = dict(embed_dim=32, num_heads=2, pref_attn_dim=16, batch_size=128, warmup_fraction=0.05)
+
+
+@pytest.mark.slow
+def test_pt_with_preference_attention_learns_a_known_reward():
+    data = synthetic(400, 1500)
+    pt = PTConfig(**TINY, epochs=25, lr=3e-3, dropout=0.0, holdout_fraction=0.2)
+    result = train_ensemble(data, "pt", pt, RPTConfig(), SemiConfig(), seeds=[0], progress=False)
+    assert result.ensemble.arch.head == "pt"  # the preference attention layer is on
+    assert result.history[-1]["val_acc"][0] > 0.95 or max(h["val_acc"][0] for h in result.history) > 0.95
+
+
+def test_checkpoint_round_trip(tmp_path):
+    for head in ("pt", "rpt"):
+        arch = Architecture(obs_dim=3, action_dim=2, segment_length=H, head=head, embed_dim=16, num_heads=2, pref_attn_dim=8)
+        model = build_model(arch, 3).eval()
+        save_checkpoint(tmp_path / f"{head}.pt", model, {"seed": 3})
+        loaded, extra = load_checkpoint(tmp_path / f"{head}.pt")
+        obs, act = torch.randn(4, H, 3), torch.randn(4, H, 2)
+        a, b = model(obs, act), loaded(obs, act)
+        assert extra == {"seed": 3} and loaded.arch == arch
+        assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("kind", ["pt", "rpt", "pt_semi"])
+def test_batched_seeds_equal_single_seed_training(kind):
+    data = synthetic(40, 60)
+    pt = PTConfig(**{**TINY, "batch_size": 16}, epochs=3, lr=1e-3, dropout=0.0, holdout_fraction=0.2)
+    semi = SemiConfig(tau=0.51, unlabeled_batch=8)
+    batched = train_ensemble(data, kind, pt, RPTConfig(eta=5.0), semi, seeds=[4, 5, 6], progress=False)
+    alone = train_ensemble(data, kind, pt, RPTConfig(eta=5.0), semi, seeds=[5], progress=False)
+    together, single = batched.ensemble.state_dict(1), alone.ensemble.state_dict(0)
+    assert all(torch.allclose(together[k], single[k], atol=2e-5, rtol=1e-4) for k in single)
+    other = batched.ensemble.state_dict(0)
+    assert not torch.allclose(other["embed_state.weight"], single["embed_state.weight"])  # seeds differ
+    assert np.array_equal(batched.val_idx[1], alone.val_idx[0])
+
+
+def test_relabel_uses_the_previous_window_of_the_same_episode():
+    episode = np.repeat([0, 1], [12, 10])
+    starts, offsets = window_starts(episode, H)
+    assert starts[3] == 0 and offsets[3] == 3  # early step: episode's first window
+    assert starts[11] == 4 and offsets[11] == 7
+    assert starts[12] == 12 and offsets[12] == 0  # next episode starts fresh
+    arch = Architecture(obs_dim=3, action_dim=2, segment_length=H, head="rpt", embed_dim=16, num_heads=2, pref_attn_dim=8)
+    models = [build_model(arch, s).eval() for s in (0, 1)]
+    obs, act = np.random.default_rng(0).normal(size=(2, 22, 3)).astype(np.float32)[0], np.ones((22, 2), np.float32)
+    rewards = predict_rewards(SeedEnsemble(models), obs, act, episode, batch=3, progress=False)
+    assert rewards.shape == (2, 22)
+    with torch.no_grad():
+        for t in (0, 5, 7, 11, 12, 21):
+            begin = episode.tolist().index(episode[t])
+            lo = max(begin, t - H + 1)
+            window = slice(lo, lo + H) if t - lo < H else None
+            expected = models[1](torch.as_tensor(obs[None, window]), torch.as_tensor(act[None, window]))["reward"][0, t - lo]
+            assert abs(rewards[1, t] - expected.item()) < 1e-5
+            # causal trunk: the reward at t ignores every later step of the window
+            if t - lo < H - 1:
+                cut = models[1](torch.as_tensor(obs[None, lo : t + 1]), torch.as_tensor(act[None, lo : t + 1]))["reward"][0, -1]
+                assert abs(cut.item() - expected.item()) < 1e-5
+
+
+def test_normalise_scales_by_episode_length_over_return_range():
+    episode = np.repeat([0, 1, 2], 4)
+    raw = np.stack([np.repeat([1.0, 2.0, 3.0], 4), np.repeat([0.0, 0.5, -0.5], 4)]).astype(np.float32)
+    norm, scale = normalise(raw, episode)
+    assert np.allclose(scale, [4 / 8, 4 / 4])
+    assert np.allclose(norm, raw * scale[:, None])
