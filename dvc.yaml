@@ -31,3 +31,37 @@ stages:
       - target
     outs:
       - data/target/${item.task}.zarr
+
+  labels:               # labels@<source>-<target>-<method>: scripted | similarity | cpa | cpa_fused | noisy | mixed
+    matrix:
+      source: ${sources}
+      target: ${targets}
+      method: ${labels.methods}
+    cmd: >-
+      pearl labels ${item.source} ${item.target} ${item.method}
+      --source-store data/source/${item.source}.zarr --target-store data/target/${item.target}.zarr
+      --out data/labels/${item.source}-${item.target}-${item.method}.zarr
+      --metrics reports/labels/${item.source}-${item.target}-${item.method}.json
+    deps:
+      - data/source/${item.source}.zarr
+      - data/target/${item.target}.zarr
+      - pipeline/labels/cpa.py
+      - pipeline/labels/gw.py
+      - pipeline/labels/similarity.py
+      - pipeline/labels/noisy.py
+      - pipeline/labels/mix.py
+      - pipeline/labels/methods.py
+      - pipeline/labels/metrics.py
+      - pipeline/labels/teacher.py
+      - pipeline/artifacts.py
+    params:             # every method samples its pairs with cpa's K-means and batch settings
+      - seed
+      - cpa
+      - labels.num_labels
+      - labels.num_labels_by_target
+      - labels.${item.method}
+    outs:
+      - data/labels/${item.source}-${item.target}-${item.method}.zarr
+    metrics:
+      - reports/labels/${item.source}-${item.target}-${item.method}.json:
+          cache: false

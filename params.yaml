@@ -27,3 +27,67 @@ target:                 # target@<task>
     random_episodes: 5
     random_hold: 10
     action_noise_std: 0.1
+
+cpa:                    # Cross-task Preference Alignment; also the pair sampling every label method shares
+  clusters: 2           # K-means over the target's candidate segments (paper: 2)
+  batch_size: 4         # N target segments per GW problem, N/clusters per cluster (paper: 4)
+  kmeans_restarts: 10
+  normalise: standard   # z-score every obs/action channel with the task's own segment statistics
+  cost: euclidean       # euclidean | cosine, between flattened (obs, action) segments
+  epsilon: 0.05         # entropic GW regularisation; C_s and C_t are divided by their max first
+  max_iter: 200         # outer GW iterations
+  tol: 1.0e-9           # outer stop (Frobenius change of the plan)
+  sinkhorn_max_iter: 2000
+  sinkhorn_tol: 1.0e-6  # log-domain Sinkhorn stop (relative marginal violation)
+  marginal_tol: 1.0e-3  # plans off their marginals by more (relative) are rejected and redrawn
+  threshold: 0.5        # binarise min-max normalised scores here
+  max_failure_fraction: 0.5
+
+labels:                 # labels@<source>-<target>-<method>
+  methods: [scripted, similarity, cpa, cpa_fused]   # DVC matrix axis (also: noisy, mixed)
+  num_labels: 100       # labels per set
+  num_labels_by_target: {}
+  scripted: {}          # the oracle: ground-truth segment returns, 1 = second preferred, ties 0.5
+  similarity: {}        # PT+Sim: label of the nearest source pair under cpa.cost (no OT)
+  cpa: {}               # the paper's CPA, solver knobs in `cpa`
+  cpa_fused:            # beyond the paper: fused GW with a cross-task cost on action-only features
+    alpha: 0.5          # weight of the GW term (1 - alpha: action-feature cost)
+    action_features: [magnitude, smoothness, autocorrelation, spread]
+  noisy:
+    flip_fraction: 0.1  # paper: 0.1, 0.2, 0.3
+  mixed:
+    oracle_labels: 10   # few-shot: this many scripted labels, the rest CPA (paper: 0..20 of 100)
+
+iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
+  hidden: [256, 256]    # actor, critic, value
+  learning_rate: 3.0e-4 # Adam
+  actor_schedule: cosine  # IQL decays the actor's rate to 0 over `steps`
+  discount: 0.99
+  expectile: 0.7
+  temperature: 3.0      # beta (Robomimic: 0.5)
+  max_weight: 100.0     # exp-advantage weights clipped, as IQL
+  dropout: 0.0          # actor dropout (Robomimic: 0.1)
+  tau: 0.005            # target-critic Polyak rate
+  steps: 5000           # gradient steps (PT's code: 1e6)
+  batch_size: 256
+  eval_interval: 1000   # learning-curve point every N steps
+  normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
+  threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
+
+eval:                   # evaluate@<run>: deterministic policy on seeded envs, success = flag at any step
+  episodes: 50          # final evaluation, per seed
+  curve_episodes: 10    # per seed at each learning-curve point
+  num_envs: 10          # environments stepped together (batched inference)
+  episode_length: 500
+  env_seed: 1000000     # episode k of every seed runs on env seed env_seed + k
+
+video:                  # reports/videos/<run>.gif of the final policy (needs libosmesa6 on CPU, libegl1 on GPU)
+  enabled: true
+  episodes: 2
+  seed_index: 0         # which seed of the run
+  frame_every: 4
+  size: 240
+  camera: corner
+  fps: 15
+  format: gif           # mp4 needs imageio-ffmpeg
+  backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa

@@ -15,6 +15,8 @@ Schemas (``kind`` attribute):
   ``segment_start``) and their scripted ``query_label (Q,)``.
 * ``labels``: ``first, second (P,)`` (indices into the target's segments), ``label (P,)`` in
   {0, 0.5, 1}, ``raw_score (P,)``, ``oracle_label (P,)``.
+  Optional: ``batch, cross_cluster (P,)``; CPA's kept ``plans (B, M, N)``, ``batch_segments (B, N)``
+  and per solved problem ``problem_{iterations,converged,marginal_error,valid} (S,)``.
 * ``rewards``: relabelled target rewards per seed ``raw, normalised (S, N)``, ``scale, seeds (S,)``.
 
 Label convention everywhere (the paper's): 1 means the *second* segment is preferred.
@@ -101,6 +103,14 @@ SCHEMAS: dict[str, Schema] = {
         kind="labels",
         arrays={**_PAIRS, "raw_score": ArraySpec(1, "f", "P"), "oracle_label": ArraySpec(1, "f", "P")},
         required_attrs=("method", "source_task", "target_task"),
+        optional_arrays={  # pipeline/labels: provenance of every pair and the CPA solver's diagnostics
+            "batch": ArraySpec(1, "i", "P"), "cross_cluster": ArraySpec(1, "b", "P"),
+            "normalised_score": ArraySpec(1, "f", "P"), "is_oracle": ArraySpec(1, "b", "P"),
+            "flipped": ArraySpec(1, "b", "P"),
+            "plans": ArraySpec(3, "f", "B"), "batch_segments": ArraySpec(2, "i", "B"),
+            "problem_iterations": ArraySpec(1, "i", "S"), "problem_converged": ArraySpec(1, "b", "S"),
+            "problem_marginal_error": ArraySpec(1, "f", "S"), "problem_valid": ArraySpec(1, "b", "S"),
+        },
     ),
     # reward@<run>: relabelled rewards of the target's offline dataset, one row per seed
     "rewards": Schema(

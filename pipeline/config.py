@@ -274,7 +274,7 @@ class CPAConfig(Section):
     epsilon: float = Field(0.05, gt=0.0, le=10.0, description="entropic regularisation (costs are scaled to [0, 1])")
     max_iter: int = Field(200, ge=1, le=100_000, description="outer GW iterations")
     tol: float = Field(1e-9, gt=0.0, le=1.0, description="outer stop: Frobenius change of the plan")
-    sinkhorn_max_iter: int = Field(1000, ge=10, le=1_000_000)
+    sinkhorn_max_iter: int = Field(2000, ge=10, le=1_000_000)
     sinkhorn_tol: float = Field(1e-6, gt=0.0, le=1.0, description="relative row-marginal violation")
     marginal_tol: float = Field(1e-3, gt=0.0, le=1.0, description="reject plans whose marginals are off by more (relative)")
     threshold: float = Field(0.5, ge=0.0, le=1.0, description="binarise the min-max normalised score here")

@@ -4,7 +4,7 @@ Episode ``k`` of every seed runs on the environment reseeded with ``env_seed + k
 numbers across seeds and across runs), so the outcome of a (policy, episode) pair never depends on
 which pooled environment plays it or how many play at once. ``num_envs`` environments step
 together and one batched forward pass gives every seed's action for every live observation.
-Success is the task's success flag at any step; an episode stops at its first success.
+Success is the task's success flag at any step; by default an episode stops at its first success.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ BatchPolicy = Callable[[np.ndarray], np.ndarray]  # observations (S, M, d) -> ac
 class EvalResult:
     success: np.ndarray  # (S, episodes) bool
     steps: np.ndarray  # (S, episodes) steps played (first success, else the episode length)
+    returns: np.ndarray  # (S, episodes) task reward summed over the steps played
 
     @property
     def success_rate(self) -> np.ndarray:
@@ -41,6 +42,7 @@ class EvalResult:
             "success_std": float(rates.std()),  # population std over seeds, as the paper's tables
             "episodes_per_seed": int(self.success.shape[1]),
             "mean_steps": [float(s) for s in self.steps.mean(axis=1)],
+            "mean_return": [float(r) for r in self.returns.mean(axis=1)],
         }
 
 
@@ -61,11 +63,14 @@ class EnvPool:
             env.close()
 
 
-def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: EnvPool, env_seed: int, progress: bool = False) -> EvalResult:
-    """Play ``episodes`` episodes for each of ``num_seeds`` policies on the pool's environments."""
+def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: EnvPool, env_seed: int,
+                      progress: bool = False, stop_on_success: bool = True) -> EvalResult:
+    """Play ``episodes`` episodes for each of ``num_seeds`` policies on the pool's environments
+    (``stop_on_success=False`` plays every episode to its end, for comparable returns)."""
     jobs = [(seed, k) for k in range(episodes) for seed in range(num_seeds)]
     success = np.zeros((num_seeds, episodes), dtype=bool)
     steps = np.zeros((num_seeds, episodes), dtype=np.int64)
+    returns = np.zeros((num_seeds, episodes), dtype=np.float64)
     live: dict[int, tuple[int, int, int]] = {}  # slot -> (seed, episode, t)
     obs = np.zeros((len(pool.envs), pool.envs[0].obs_dim), dtype=np.float32)
     next_job = 0
@@ -82,14 +87,16 @@ def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: 
             seed, k, t = live[slot]
             step = pool.envs[slot].step(actions[seed, i])
             obs[slot], t = step.obs, t + 1
-            if step.success or step.truncated or t >= pool.episode_length:
-                success[seed, k], steps[seed, k] = step.success, t
+            returns[seed, k] += step.reward
+            success[seed, k] |= step.success
+            if (step.success and stop_on_success) or step.truncated or t >= pool.episode_length:
+                steps[seed, k] = t
                 del live[slot]
                 bar.update()
             else:
                 live[slot] = (seed, k, t)
     bar.close()
-    return EvalResult(success, steps)
+    return EvalResult(success, steps, returns)
 
 
 def torch_policy(act: Callable[[torch.Tensor], torch.Tensor], device: str) -> BatchPolicy:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from stages.evaluate import evaluate
+from stages.labels import labels
 from stages.policy import policy
 from stages.profile import profile
 from stages.reward import reward
@@ -19,6 +20,7 @@ app = typer.Typer(
 )
 app.command()(source)
 app.command()(target)
+app.command()(labels)
 app.command()(profile)
 app.command()(reward)
 app.command()(policy)

@@ -9,16 +9,18 @@ import torch
 from pipeline.config import PTConfig, RPTConfig, SemiConfig
 from pipeline.labels.teacher import pair_labels
 from pipeline.reward.relabel import normalise, predict_rewards, window_starts
-from pipeline.reward.train import PreferenceData, train_ensemble
+from pipeline.reward.train import PreferenceData, _Batches, held_out, segment_score, train_ensemble
 from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model, load_checkpoint, save_checkpoint
 
 H = 8
 
 
 def synthetic(num_segments: int, num_pairs: int, seed: int = 0) -> PreferenceData:
-    """Random segments whose true per-step reward is the first observation coordinate."""
+    """Random segments whose true per-step reward is the first observation coordinate (a level
+    drawn per segment plus per-step noise, so returns are spread and near-ties are rare)."""
     rng = np.random.default_rng(seed)
     obs = rng.normal(size=(num_segments, H, 3)).astype(np.float32)
+    obs[..., 0] = rng.uniform(-1, 1, size=(num_segments, 1)) + 0.2 * obs[..., 0]
     act = rng.normal(size=(num_segments, H, 2)).astype(np.float32)
     ret = obs[..., 0].sum(-1)
     first = rng.integers(0, num_segments, num_pairs)
@@ -30,13 +32,14 @@ def synthetic(num_segments: int, num_pairs: int, seed: int = 0) -> PreferenceDat
 TINY = dict(embed_dim=32, num_heads=2, pref_attn_dim=16, batch_size=128, warmup_fraction=0.05)
 
 
-@pytest.mark.slow
 def test_pt_with_preference_attention_learns_a_known_reward():
-    data = synthetic(400, 1500)
-    pt = PTConfig(**TINY, epochs=25, lr=3e-3, dropout=0.0, holdout_fraction=0.2)
+    data = synthetic(300, 600)
+    pt = PTConfig(**{**TINY, "batch_size": 64}, epochs=8, lr=3e-3, dropout=0.0, holdout_fraction=0.25)
     result = train_ensemble(data, "pt", pt, RPTConfig(), SemiConfig(), seeds=[0], progress=False)
-    assert result.ensemble.arch.head == "pt"  # the preference attention layer is on
-    assert result.history[-1]["val_acc"][0] > 0.95 or max(h["val_acc"][0] for h in result.history) > 0.95
+    assert result.ensemble.arch.head == "pt" and "pref_attn.weight" in result.ensemble.params  # layer is on
+    batches = _Batches(data, [0], "cpu")
+    _, accuracy = held_out(result.ensemble, batches, torch.as_tensor(result.val_idx), RPTConfig())
+    assert result.val_idx.shape[1] == 150 and accuracy.item() > 0.95
 
 
 def test_checkpoint_round_trip(tmp_path):
@@ -59,7 +62,22 @@ def test_batched_seeds_equal_single_seed_training(kind):
     batched = train_ensemble(data, kind, pt, RPTConfig(eta=5.0), semi, seeds=[4, 5, 6], progress=False)
     alone = train_ensemble(data, kind, pt, RPTConfig(eta=5.0), semi, seeds=[5], progress=False)
     together, single = batched.ensemble.state_dict(1), alone.ensemble.state_dict(0)
-    assert all(torch.allclose(together[k], single[k], atol=2e-5, rtol=1e-4) for k in single)
+    # softmax is blind to a key bias and Bradley-Terry to a reward offset, so the true gradient of
+    # these biases is 0 and Adam turns round-off into +-lr steps; they change no preference, so
+    # they are checked through the logits below
+    dim = TINY["embed_dim"]
+    blind = {"pref_attn.bias": slice(TINY["pref_attn_dim"], None), "mean_head.2.bias": slice(None),
+             "blocks.0.qkv.bias": slice(dim, 2 * dim)}
+    for name, value in single.items():
+        keep = torch.ones_like(value, dtype=torch.bool)
+        if name in blind:
+            keep[blind[name]] = False
+        assert torch.allclose(together[name][keep], value[keep], atol=2e-5, rtol=1e-4), name
+    obs, act = torch.as_tensor(data.seg_obs), torch.as_tensor(data.seg_act)
+    with torch.no_grad():
+        score = [segment_score(m(obs, act), RPTConfig()) for m in (batched.ensemble.models()[1], alone.ensemble.models()[0])]
+    logits = [s[1:] - s[:-1] for s in score]
+    assert torch.allclose(logits[0], logits[1], atol=1e-4)
     other = batched.ensemble.state_dict(0)
     assert not torch.allclose(other["embed_state.weight"], single["embed_state.weight"])  # seeds differ
     assert np.array_equal(batched.val_idx[1], alone.val_idx[0])

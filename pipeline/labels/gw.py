@@ -31,7 +31,7 @@ class GWSettings:
     epsilon: float = 0.05
     max_iter: int = 200
     tol: float = 1e-9
-    sinkhorn_max_iter: int = 1000
+    sinkhorn_max_iter: int = 2000
     sinkhorn_tol: float = 1e-6  # relative row-marginal violation
     marginal_tol: float = 1e-3  # relative marginal violation above which a plan is rejected
 
@@ -54,18 +54,19 @@ def _logsumexp(x: np.ndarray, axis: int) -> np.ndarray:
     return np.squeeze(peak, axis=axis) + np.log(np.sum(np.exp(x - peak), axis=axis))
 
 
-def sinkhorn_log_batch(p: np.ndarray, q: np.ndarray, cost: np.ndarray, epsilon: float,
-                       max_iter: int, tol: float) -> np.ndarray:
+def sinkhorn_log_batch(p: np.ndarray, q: np.ndarray, cost: np.ndarray, epsilon: float, max_iter: int,
+                       tol: float, g_init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Entropic OT plans of a batch of costs ``(B, M, N)`` with marginals p ``(M,)``, q ``(N,)``.
 
     Log-domain potentials: ``T = exp((f_i + g_j - C_ij) / epsilon)``; stops per batch when the
     relative row-marginal violation ``max |T 1 - p| / p`` (columns are exact after each g
-    update) is below ``tol`` for every problem.
+    update) is below ``tol`` for every problem. ``g_init`` warm-starts the column potentials;
+    returns the plans and the final column potentials.
     """
     log_kernel = -cost / epsilon
     log_p, log_q = np.log(p), np.log(q)
     f = np.zeros(cost.shape[:2])
-    g = np.zeros((cost.shape[0], cost.shape[2]))
+    g = np.zeros((cost.shape[0], cost.shape[2])) if g_init is None else g_init
     for it in range(max_iter):
         f = log_p - _logsumexp(log_kernel + g[:, None, :], axis=2)
         g = log_q - _logsumexp(log_kernel + f[:, :, None], axis=1)
@@ -73,7 +74,7 @@ def sinkhorn_log_batch(p: np.ndarray, q: np.ndarray, cost: np.ndarray, epsilon: 
             rows = np.exp(log_kernel + f[:, :, None] + g[:, None, :]).sum(axis=2)
             if np.max(np.abs(rows - p) / p) < tol:
                 break
-    return np.exp(log_kernel + f[:, :, None] + g[:, None, :])
+    return np.exp(log_kernel + f[:, :, None] + g[:, None, :]), g
 
 
 def scale_costs(costs: np.ndarray) -> np.ndarray:
@@ -92,7 +93,9 @@ def entropic_gw_batch(cost_source: np.ndarray, cost_target: np.ndarray, settings
 
     ``cost_source (B, M, M)``, ``cost_target (B, N, N)`` are symmetric intra-task costs,
     ``linear_cost (B, M, N)`` the cross-task cost of the fused variant weighted by ``1 - alpha``.
-    Converged problems are frozen, so each problem follows exactly its own POT iteration.
+    Converged problems are frozen, so each problem follows its own POT iteration. Sinkhorn starts
+    cold every outer step (as POT's does): the outer map is then deterministic, and warm starts
+    measured here left inexact-inner noise above ``tol`` so the outer loop never settled.
     """
     batch, m, n = len(cost_source), cost_source.shape[1], cost_target.shape[1]
     p, q = np.full(m, 1.0 / m), np.full(n, 1.0 / n)
@@ -107,7 +110,7 @@ def entropic_gw_batch(cost_source: np.ndarray, cost_target: np.ndarray, settings
         grad = 2.0 * (const[idx] - cost_source[idx] @ plans[idx] @ (2.0 * cost_target[idx]).transpose(0, 2, 1))
         if linear_cost is not None:
             grad = alpha * grad + (1.0 - alpha) * linear_cost[idx]
-        new = sinkhorn_log_batch(p, q, grad, settings.epsilon, settings.sinkhorn_max_iter, settings.sinkhorn_tol)
+        new, _ = sinkhorn_log_batch(p, q, grad, settings.epsilon, settings.sinkhorn_max_iter, settings.sinkhorn_tol)
         change = np.sqrt(((new - plans[idx]) ** 2).sum(axis=(1, 2)))
         plans[idx] = new
         iterations[idx] += 1

@@ -1,0 +1,64 @@
+"""labels@<source>-<target>-<method>: a label set on target segment pairs and its accuracy."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from pipeline.artifacts import read_store, write_store
+from pipeline.envs.metaworld import check_task
+from stages.common import PARAMS_OPTION, config, friendly_errors
+
+METHODS = ("scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed")
+
+
+def labels(
+    source: str = typer.Argument(..., help="source task, e.g. faucet-close"),
+    target: str = typer.Argument(..., help="target task, e.g. window-open"),
+    method: str = typer.Argument(..., help=f"one of {', '.join(METHODS)}"),
+    source_store: Path = typer.Option(None, help="default data/source/<source>.zarr"),
+    target_store: Path = typer.Option(None, help="default data/target/<target>.zarr"),
+    out: Path = typer.Option(None, help="default data/labels/<source>-<target>-<method>.zarr"),
+    metrics: Path = typer.Option(None, help="default reports/labels/<source>-<target>-<method>.json"),
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Label target pairs with METHOD (params: seed, cpa, labels.num_labels*, labels.<method>)."""
+    from pipeline.labels.cpa import LabelingError
+    from pipeline.labels.methods import build_labels, label_params
+    from pipeline.labels.metrics import label_metrics
+
+    with friendly_errors():
+        cfg = config(params)
+        check_task(source), check_task(target)
+        if method not in METHODS:
+            raise typer.BadParameter(f"unknown method {method!r}; known: {', '.join(METHODS)}")
+        name = f"{source}-{target}-{method}"
+        src = read_store(source_store or Path(f"data/source/{source}.zarr"), "source")
+        tgt = read_store(target_store or Path(f"data/target/{target}.zarr"), "target")
+        _check_tasks(src.attrs["task"], source, tgt.attrs["task"], target)
+        try:
+            label_set, clusters = build_labels(method, src, tgt, cfg)
+        except LabelingError as err:
+            typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
+            raise typer.Exit(2) from None
+        report = label_metrics(label_set, source, target, method)
+        attrs = {"method": method, "source_task": source, "target_task": target, "clusters": clusters,
+                 "segment_length": int(tgt.attrs["segment_length"]), "metrics": report,
+                 "label_convention": "1 = second preferred, 0.5 = tie; first/second index segment_start",
+                 "params": label_params(method, cfg)}
+        path = write_store(out or Path(f"data/labels/{name}.zarr"), "labels", label_set.arrays(), attrs)
+        metrics = metrics or Path(f"reports/labels/{name}.json")
+        metrics.parent.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps(report, indent=2) + "\n")
+        accuracy = "n/a" if report["accuracy"] is None else f"{report['accuracy']:.3f}"
+        typer.echo(f"wrote {path}: {report['num_labels']} labels, accuracy {accuracy}, "
+                   f"solver failures {report['solver_failures']}")
+
+
+def _check_tasks(source_in_store: str, source: str, target_in_store: str, target: str) -> None:
+    from pipeline.artifacts import ArtifactError
+
+    if source_in_store != source or target_in_store != target:
+        raise ArtifactError(f"stores hold {source_in_store}->{target_in_store}, asked for {source}->{target}")

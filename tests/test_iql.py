@@ -1,0 +1,139 @@
+"""IQL on tiny real window-open datasets: batched seeds equal lone seeds, and learning beats random."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.collect.scripted import collect_scripted
+from pipeline.config import IQLConfig, TargetConfig
+from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, torch_policy
+from pipeline.rl.iql import (
+    BatchedIQL,
+    checkpoint,
+    ground_truth_rewards,
+    load_policy,
+    offline_data,
+    resolve_rewards,
+    train_iql,
+    transition_index,
+)
+from pipeline.rl.nets import EnsembleMLP, seed_generators
+
+TASK = "window-open"
+
+
+def dataset(episode_length: int, probs: tuple[float, ...], per_level: int, random: int) -> dict[str, np.ndarray]:
+    cfg = TargetConfig.model_validate(
+        {"episode_length": episode_length, "segment_length": 10, "num_segments": 10,
+         "scripted": {"random_action_probs": probs, "episodes_per_level": per_level, "random_episodes": random}}
+    )
+    return collect_scripted(TASK, cfg, seed=0)[0]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """OpenMP spin-waits make 2 threads on a busy 2-core machine ~20x slower than 1."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def tiny_data() -> dict[str, np.ndarray]:
+    return dataset(40, (0.0, 0.5), 1, 1)
+
+
+def trained(arrays, seeds, steps=25, **overrides) -> BatchedIQL:
+    cfg = IQLConfig(hidden=(32, 32), batch_size=16, steps=steps, **overrides)
+    torch.manual_seed(12345)  # the global stream must not matter; set it to catch accidental use
+    model = BatchedIQL(cfg, seeds, 39, 4)
+    rewards, _ = resolve_rewards("ground-truth", arrays, seeds, cfg)
+    train_iql(model, offline_data(arrays, rewards, "cpu"), steps, progress=False)
+    return model
+
+
+def member(model: BatchedIQL, index: int, copies: dict[str, int]) -> dict[str, torch.Tensor]:
+    """The parameters of seed ``index`` (slicing ensemble axes; twin critics hold 2 per seed)."""
+    out = {}
+    for name, value in model.state_dict().items():
+        c = copies.get(name.split(".")[0], 1)
+        out[name] = value[index * c : (index + 1) * c]
+    return out
+
+
+@pytest.mark.parametrize("dropout", [0.0, 0.1])
+def test_batched_seeds_equal_lone_seeds(tiny_data, dropout):
+    seeds = [3, 5, 8]
+    batched = trained(tiny_data, seeds, dropout=dropout)
+    copies = {"critic": 2, "target_critic": 2}
+    for i, seed in enumerate(seeds):
+        alone = trained(tiny_data, [seed], dropout=dropout)
+        mine, theirs = member(batched, i, copies), member(alone, 0, copies)
+        for name in mine:
+            torch.testing.assert_close(mine[name], theirs[name], rtol=1e-5, atol=1e-6, msg=f"seed {seed} {name}")
+    first, second = member(batched, 0, copies), member(batched, 1, copies)
+    assert not torch.allclose(first["actor.layers.0.weight"], second["actor.layers.0.weight"]), "seeds must differ"
+
+
+def test_initialisation_depends_only_on_the_seed():
+    a, b = EnsembleMLP(2, 2, 5, (7,), 3), EnsembleMLP(1, 2, 5, (7,), 3)
+    a.initialise(seed_generators([4, 9], salt=1))
+    b.initialise(seed_generators([9], salt=1))
+    torch.testing.assert_close(a.layers[0].weight[2:], b.layers[0].weight, rtol=0, atol=0)
+    x = torch.randn(4, 6, 5)
+    torch.testing.assert_close(a(x)[2:], b(x[2:]), rtol=1e-6, atol=1e-6)
+
+
+def test_transitions_skip_episode_ends(tiny_data):
+    idx = transition_index(tiny_data["episode_id"])
+    assert len(idx) == len(tiny_data["episode_id"]) - 3  # 3 episodes, each loses its last step
+    data = offline_data(tiny_data, np.zeros((2, len(tiny_data["actions"])), np.float32), "cpu")
+    np.testing.assert_array_equal(data.next_observations[0].numpy(), tiny_data["observations"][1])
+
+
+def test_reward_sources(tiny_data):
+    cfg = IQLConfig()
+    gt, meta = resolve_rewards("ground-truth", tiny_data, [0, 1], cfg)
+    returns = np.bincount(tiny_data["episode_id"], weights=gt[0])
+    assert gt.shape == (2, len(tiny_data["actions"])) and meta["normalised"]
+    assert np.isclose(returns.max() - returns.min(), 40, rtol=1e-4)  # spread = episode length (IQL)
+    const, _ = resolve_rewards("constant", tiny_data, [0, 1, 2], cfg)
+    assert const.shape[0] == 3 and not const.any()
+    with pytest.raises(ValueError, match="same return"):
+        ground_truth_rewards(np.ones(6, np.float32), np.repeat([0, 1], 3), normalise=True)
+
+
+def test_checkpoint_round_trip(tiny_data):
+    model = trained(tiny_data, [0, 1], steps=5)
+    ckpt = checkpoint(model, {"obs_dim": 39, "action_dim": 4})
+    again = load_policy(ckpt)
+    obs = torch.as_tensor(np.broadcast_to(tiny_data["observations"][:7], (2, 7, 39)).copy())
+    torch.testing.assert_close(model.act(obs), again.act(obs), rtol=0, atol=0)
+
+
+def test_seed_count_mismatch_is_an_error(tiny_data):
+    model = BatchedIQL(IQLConfig(hidden=(8,), steps=1), [0, 1], 39, 4)
+    data = offline_data(tiny_data, np.zeros((3, len(tiny_data["actions"])), np.float32), "cpu")
+    with pytest.raises(ValueError, match="3 seeds"):
+        train_iql(model, data, 1, progress=False)
+
+
+@pytest.mark.slow
+def test_iql_beats_random_on_window_open():
+    """4 expert + 2 random 100-step episodes, 500 steps: the greedy policy earns clearly more task
+    reward than a uniform random one (and sometimes opens the window; random never does)."""
+    length = 100
+    arrays = dataset(length, (0.0,), 4, 2)
+    cfg = IQLConfig(hidden=(64, 64), batch_size=128, steps=500, learning_rate=1e-3)
+    seeds = [0, 1]
+    rewards, _ = resolve_rewards("ground-truth", arrays, seeds, cfg)
+    model = BatchedIQL(cfg, seeds, 39, 4)
+    train_iql(model, offline_data(arrays, rewards, "cpu"), cfg.steps, progress=False)
+    pool = EnvPool(TASK, 4, length)
+    learned = evaluate_policies(torch_policy(model.act, "cpu"), 2, 4, pool, env_seed=1000, stop_on_success=False)
+    rand = evaluate_policies(random_policy(4, seed=0), 2, 4, pool, env_seed=1000, stop_on_success=False)
+    assert not rand.success.any()
+    assert (learned.returns.mean(1) > 1.5 * rand.returns.mean()).all(), (learned.returns.mean(1), rand.returns.mean())
