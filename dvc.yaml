@@ -20,17 +20,29 @@ stages:
   target:
     matrix:
       task: ${targets}
-    cmd: pearl target ${item.task} --out data/target/${item.task}.zarr
+    cmd: pearl target ${item.task} --out data/target/${item.task}.zarr --curve reports/pebble/${item.task}.tsv
     deps:
       - pipeline/collect/scripted.py
       - pipeline/collect/rollout.py
+      - pipeline/collect/pebble.py
+      - pipeline/collect/pebble_reward.py
+      - pipeline/collect/pebble_curve.py
+      - pipeline/rl/sac.py
       - pipeline/envs/metaworld.py
+      - pipeline/labels/teacher.py
       - pipeline/artifacts.py
     params:
       - seed
+      - device            # PEBBLE trains on it
       - target
+      - sac               # read by the pebble collector only
     outs:
       - data/target/${item.task}.zarr
+    plots:                # PEBBLE learning curve (header only with the scripted collector)
+      - reports/pebble/${item.task}.tsv:
+          cache: false
+          x: step
+          y: success_rate
 
   labels:               # labels@<source>-<target>-<method>: scripted | similarity | cpa | cpa_fused | noisy | mixed
     matrix:
@@ -65,3 +77,34 @@ stages:
     metrics:
       - reports/labels/${item.source}-${item.target}-${item.method}.json:
           cache: false
+
+  reward:               # reward@<run>: PT | RPT | PT+Semi for all seeds of a run, batched; relabels the target
+    foreach:            # run = <source>-<target>-<label method>-<model>; `group` is the model's own params group
+      faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, method: scripted, model: pt, group: pt, seeds: 3}
+      faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, method: similarity, model: pt, group: pt, seeds: 3}
+      faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, method: cpa, model: pt, group: pt, seeds: 3}
+      faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, method: cpa, model: rpt, group: rpt, seeds: 3}
+    do:
+      cmd: >-
+        pearl reward --labels data/labels/${item.source}-${item.target}-${item.method}.zarr
+        --target data/target/${item.target}.zarr --model ${item.model} --seeds ${item.seeds}
+        --out data/rewards/${key} --metrics reports/rewards/${key}.json
+      deps:
+        - data/labels/${item.source}-${item.target}-${item.method}.zarr
+        - data/target/${item.target}.zarr
+        - pipeline/reward/__init__.py
+        - pipeline/reward/transformer.py
+        - pipeline/reward/train.py
+        - pipeline/reward/losses.py
+        - pipeline/reward/relabel.py
+        - pipeline/artifacts.py
+      params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds semi (group: semi)
+        - seed
+        - device
+        - pt
+        - ${item.group}
+      outs:
+        - data/rewards/${key}
+      metrics:
+        - reports/rewards/${key}.json:
+            cache: false

@@ -99,6 +99,8 @@ class PebbleConfig(Section):
     eval_every: int = Field(10_000, ge=1, le=10_000_000, description="env steps between evaluations")
     eval_episodes: int = Field(10, ge=1, le=1000, description="deterministic-policy episodes per evaluation")
     checkpoint_every: int = Field(5000, ge=1, le=10_000_000, description="env steps between checkpoints")
+    cpu_threads: int = Field(1, ge=0, le=1024, description="torch threads on CPU; 0 = torch's default. Small "
+                             "nets on a shared CPU run ~10x slower with 2 spinning threads than with 1")
 
     def budget_for(self, task: str) -> PebbleBudget:
         return self.budgets.get(task, self.budget)
@@ -172,6 +174,7 @@ class PTConfig(Section):
     holdout_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="labels held out to pick the best checkpoint")
     eval_every: int = Field(1, ge=1, le=100000, description="epochs between held-out evaluations")
     relabel_batch: int = Field(1024, ge=1, le=1_000_000, description="windows per relabelling forward pass")
+    threads: int = Field(0, ge=0, le=256, description="torch CPU threads (0 = all); 1 is faster on a shared CPU")
 
     @model_validator(mode="after")
     def _heads_divide(self) -> "PTConfig":

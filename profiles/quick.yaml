@@ -91,3 +91,35 @@ video:                  # reports/videos/<run>.gif of the final policy (needs li
   fps: 15
   format: gif           # mp4 needs imageio-ffmpeg
   backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa
+
+pt:                     # reward@<run>: Preference Transformer (paper Table 3), shared by RPT and PT+Semi
+  embed_dim: 64         # paper: 256; 64 keeps a quick reward run near 2-3 min on 2 CPU cores
+  num_layers: 1
+  num_heads: 4
+  pref_attn_dim: 64     # query/key size of the preference attention layer (PT: 256)
+  dropout: 0.1
+  batch_size: 256
+  epochs: 40            # 100 labels -> 1 step per epoch
+  lr: 1.0e-3            # paper: 1e-4 over thousands of steps; 40 steps need a larger rate
+  weight_decay: 1.0e-4
+  betas: [0.9, 0.99]
+  warmup_fraction: 0.1  # linear warm-up, then cosine decay to 0
+  holdout_fraction: 0.1 # 10% of the labels pick the best checkpoint (lowest held-out CE)
+  eval_every: 1
+  relabel_batch: 256     # windows per forward pass (memory: S x batch x heads x 4H^2 floats of attention)
+  threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
+
+rpt:                    # Robust PT (Eq. 7-10), paper defaults
+  lambda: 0.1           # weight of the sampled-reward CE
+  alpha: 0.01           # weight of the entropy floor
+  eta: 100.0            # entropy margin, on the joint entropy of the segment (entropy_reduction: sum)
+  samples: 5            # K
+  entropy_reduction: sum  # sum: joint entropy of the H per-step Gaussians | mean: per-step entropy
+  aggregate: sum        # segment score: sum of per-step reward means (Bradley-Terry, Eq. 1) | mean
+  min_log_var: -10.0
+  max_log_var: 10.0
+
+semi:                   # PT+Semi (SURF): pseudo-labels of confident unlabelled target pairs
+  tau: 0.99
+  lambda_semi: 1.0
+  unlabeled_batch: 256

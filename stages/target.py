@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from pipeline.artifacts import write_store
+from pipeline.collect.pebble_curve import write_learning_curve
 from pipeline.collect.scripted import collect_scripted
 from pipeline.config import to_params
 from pipeline.envs.metaworld import check_task
@@ -16,20 +17,31 @@ from stages.common import PARAMS_OPTION, config, friendly_errors
 def target(
     task: str = typer.Argument(..., help="Meta-World v3 task name, e.g. window-open"),
     out: Path = typer.Option(None, help="output store (default data/target/<task>.zarr)"),
+    curve: Path = typer.Option(None, help="PEBBLE learning curve TSV (pebble default: reports/pebble/<task>.tsv; "
+                               "given with the scripted collector, a header-only file so DVC finds the plot)"),
     params: Path = PARAMS_OPTION,
 ) -> None:
-    """Collect the target offline dataset of TASK with the configured collector (params: seed, target)."""
+    """Collect the target offline dataset of TASK with the configured collector (params: seed, target;
+    sac for PEBBLE)."""
     with friendly_errors():
         cfg = config(params)
         check_task(task)
+        out = out or Path(f"data/target/{task}.zarr")
         if cfg.target.collector == "pebble":
-            from pipeline.collect.pebble import collect_pebble  # heavy: torch
+            from pipeline.collect.pebble import collect_pebble, remove_checkpoint  # heavy: torch
 
-            arrays, attrs = collect_pebble(task, cfg, out or Path(f"data/target/{task}.zarr"))
+            arrays, attrs = collect_pebble(task, cfg, out)
+            attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target), "sac": to_params(cfg.sac)}
         else:
             arrays, attrs = collect_scripted(task, cfg.target, cfg.seed)
-        attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target)}
-        path = write_store(out or Path(f"data/target/{task}.zarr"), "target", arrays, attrs)
+            attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target)}
+        path = write_store(out, "target", arrays, attrs)
         typer.echo(f"wrote {path}: {len(arrays['actions'])} transitions, {len(arrays['segment_start'])} segments")
+        if cfg.target.collector == "pebble" or curve is not None:
+            write_learning_curve(curve or Path(f"reports/pebble/{task}.tsv"), attrs.get("learning_curve", []))
+        if cfg.target.collector == "pebble":
+            remove_checkpoint(out)  # only once the store is safely in place
+            typer.echo(f"  {attrs['labels']} labels, final success {attrs['final_success_rate']:.2f}, "
+                       f"mean held-out reward accuracy {attrs['mean_heldout_accuracy']}")
         for level in attrs.get("levels", []):
             typer.echo(f"  {level['policy']}: success {level['success_rate']:.2f}, return {level['mean_return']:.0f}")

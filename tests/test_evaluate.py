@@ -89,3 +89,39 @@ def test_video_gif(tmp_path):
 def test_eval_config_bounds():
     with pytest.raises(ValueError):
         EvalConfig(episode_length=501)
+
+
+def test_policy_and_evaluate_stages(tmp_path):
+    """`pearl policy` then `pearl evaluate` on a tiny real store: files, curve rows, metrics fields."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from pipeline.artifacts import write_store
+    from pipeline.collect.scripted import collect_scripted
+    from stages.cli import app
+    from tests.conftest import tiny_config
+
+    cfg = tiny_config()
+    arrays, attrs = collect_scripted(TASK, cfg.target, seed=0)
+    target = write_store(tmp_path / "t.zarr", "target", arrays, attrs)
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump({
+        "iql": {"hidden": [16], "steps": 6, "eval_interval": 3, "batch_size": 8},
+        "eval": {"episodes": 2, "curve_episodes": 1, "num_envs": 2, "episode_length": 20},
+        "video": {"enabled": False},
+    }))
+    run, curves, metrics = tmp_path / "policy" / "gt-run", tmp_path / "curve.tsv", tmp_path / "eval.json"
+    runner = CliRunner()
+    res = runner.invoke(app, ["policy", "--target", str(target), "--rewards", "ground-truth", "--seeds", "0,2",
+                              "--out", str(run), "--curves", str(curves), "--params", str(params)])
+    assert res.exit_code == 0, res.output
+    assert (run / "policy.pt").is_file() and json.loads((run / "train.json").read_text())["seeds"] == [0, 2]
+    assert [line.split("\t")[0] for line in curves.read_text().splitlines()] == ["step", "3", "6"]
+    res = runner.invoke(app, ["evaluate", "--policy", str(run), "--out", str(metrics), "--params", str(params)])
+    assert res.exit_code == 0, res.output
+    out = json.loads(metrics.read_text())
+    assert out["run"] == "gt-run" and out["seeds"] == [0, 2] and len(out["success"]) == 2
+    assert out["episodes_per_seed"] == 2 and "video" not in out
+    bad = runner.invoke(app, ["policy", "--target", str(target), "--rewards", "constant", "--seeds", "1,1",
+                              "--out", str(run), "--params", str(params)])
+    assert bad.exit_code != 0 and "distinct" in bad.output

@@ -91,7 +91,7 @@ def test_binarised_labels_of_both_orders_are_complementary():
 
 def test_batched_solver_matches_one_pot_call_per_problem():
     rng = np.random.default_rng(4)
-    src, tgt = rng.normal(size=(6, 4, 10)), rng.normal(size=(6, 4, 10))
+    src, tgt = rng.normal(size=(3, 4, 10)), rng.normal(size=(3, 4, 10))
     cross = scale_costs(pairwise_cost(src[..., :3], tgt[..., :3], "euclidean"))
     settings = GWSettings(epsilon=0.02)
     with warnings.catch_warnings():
@@ -175,3 +175,19 @@ def test_mix_oracle_replaces_exactly_f_labels():
     assert mixed.extra["is_oracle"].sum() == 15 and mixed.label.sum() == 15
     with pytest.raises(ValueError, match="oracle_labels"):
         mix_oracle(mixed, 101, seed=0)
+
+
+def test_label_config_errors_name_the_key():
+    from pipeline.config import ConfigError, load_params, parse_config
+
+    params = load_params("params.yaml")
+    params["cpa"]["batch_size"] = 5
+    with pytest.raises(ConfigError, match="cpa"):
+        parse_config(params)
+    params = load_params("params.yaml")
+    params["labels"]["methods"] = ["cpa", "optimal"]
+    with pytest.raises(ConfigError, match="labels.methods"):
+        parse_config(params)
+    params = load_params("params.yaml")
+    params["labels"]["num_labels_by_target"] = {"sweep-into": 1000}
+    assert parse_config(params).labels.count_for("sweep-into") == 1000

@@ -169,6 +169,8 @@ class PebbleRun:
         self.task, self.cfg = task, cfg
         self.p, self.budget = cfg.target.pebble, cfg.target.pebble.budget_for(task)
         self.device = resolve_device(cfg.device)
+        if self.device == "cpu" and self.p.cpu_threads:
+            torch.set_num_threads(self.p.cpu_threads)
         self.length = cfg.target.segment_length
         self.env = MetaWorldEnv(task, seed=cfg.seed, max_steps=cfg.target.episode_length)
         self.eval_env = MetaWorldEnv(task, seed=cfg.seed + EVAL_SEED_OFFSET, max_steps=cfg.target.episode_length)

@@ -33,7 +33,7 @@ class RewardEnsemble(nn.Module):
             for _ in range(cfg.ensemble_size)
         )
         self.to(self.device)
-        self.optimizer = torch.optim.Adam(self.parameters(), lr=cfg.reward_lr)
+        self.optimizer = torch.optim.Adam(self.parameters(), lr=cfg.reward_lr, fused=True)
 
     def forward(self, sa: torch.Tensor) -> torch.Tensor:
         """Per-member rewards ``(E, *sa.shape[:-1])`` of state-action inputs ``(..., d)``."""

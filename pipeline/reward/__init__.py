@@ -80,6 +80,10 @@ def evaluate(result: TrainResult, data: PreferenceData, scores: np.ndarray, sums
 def run_reward(labels: Store, target: Store, kind: str, pt: PTConfig, rpt: RPTConfig, semi: SemiConfig,
                seeds: list[int], out_dir: Path, device: str, params: dict, run: str) -> dict:
     """Train every seed, write checkpoints and the relabelled-reward store, return the metrics."""
+    import torch
+
+    if pt.threads:
+        torch.set_num_threads(pt.threads)
     data = preference_data(labels, target)
     result = train_ensemble(data, kind, pt, rpt, semi, seeds, device)
     scores, sums = segment_predictions(result.ensemble, data, rpt, pt.relabel_batch, device)

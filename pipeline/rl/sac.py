@@ -93,9 +93,9 @@ class SAC:
         self.obs_dim, self.action_dim = obs_dim, action_dim
         self.target_entropy = -float(action_dim)
         self.actor = Actor(obs_dim, action_dim, cfg).to(self.device)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
         self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, fused=True)
         self.reset_critic()
         self.num_updates = 0
 
@@ -105,7 +105,7 @@ class SAC:
         self.critic_target = TwinCritic(self.obs_dim, self.action_dim, self.cfg).to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr, fused=True)
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -162,9 +162,7 @@ class SAC:
 
     @torch.no_grad()
     def soft_update_target(self) -> None:
-        tau = self.cfg.tau
-        for param, target in zip(self.critic.parameters(), self.critic_target.parameters()):
-            target.lerp_(param, tau)
+        torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), self.cfg.tau)
 
     def state_dict(self) -> dict:
         return {

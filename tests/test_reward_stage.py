@@ -1,0 +1,104 @@
+"""reward@<run> end to end on a tiny real Meta-World target store, and its DVC parameter tracking."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from pipeline.artifacts import read_store, write_store
+from pipeline.collect.scripted import collect_scripted
+from pipeline.labels.teacher import pair_labels
+from pipeline.reward.transformer import load_checkpoint
+from stages.cli import app
+from tests.conftest import tiny_config
+
+TINY_REWARD = {"pt": {"embed_dim": 16, "num_heads": 2, "pref_attn_dim": 8, "epochs": 3, "batch_size": 32,
+                      "lr": 1.0e-3, "relabel_batch": 64, "threads": 1}, "rpt": {"eta": 10.0}}
+
+
+@pytest.fixture(scope="module")
+def stores(tmp_path_factory) -> tuple[Path, Path, Path]:
+    """A tiny real window-open target store, 40 scripted labels on its segments, a params file."""
+    root = tmp_path_factory.mktemp("reward")
+    cfg = tiny_config()
+    arrays, attrs = collect_scripted("window-open", cfg.target, seed=0)
+    target = write_store(root / "target.zarr", "target", arrays, attrs)
+    length = attrs["segment_length"]
+    returns = arrays["rewards"][arrays["segment_start"][:, None] + np.arange(length)].sum(-1)
+    rng = np.random.default_rng(0)
+    first = rng.integers(0, len(returns), 40)
+    second = (first + rng.integers(1, len(returns), 40)) % len(returns)
+    oracle = pair_labels(returns[first], returns[second])
+    label = oracle.copy()
+    label[:4] = 1 - label[:4]  # a few wrong labels, as a transferred label set has
+    labels = write_store(root / "labels.zarr", "labels", {
+        "first": first, "second": second, "label": label, "raw_score": label, "oracle_label": oracle},
+        {"method": "scripted", "source_task": "faucet-close", "target_task": "window-open"})
+    params = root / "params.yaml"
+    params.write_text(yaml.safe_dump({**TINY_REWARD, "target": cfg.target.model_dump(mode="json")}))
+    return target, labels, params
+
+
+def _run(stores, model: str, out: Path, seeds: int = 2) -> dict:
+    target, labels, params = stores
+    metrics = out.parent / f"{out.name}.json"
+    result = CliRunner().invoke(app, ["reward", "--labels", str(labels), "--target", str(target), "--model", model,
+                                      "--seeds", str(seeds), "--out", str(out), "--metrics", str(metrics),
+                                      "--params", str(params)])
+    assert result.exit_code == 0, result.output
+    return json.loads(metrics.read_text())
+
+
+@pytest.mark.parametrize("model", ["pt", "rpt", "pt_semi"])
+def test_reward_stage_writes_models_rewards_and_metrics(stores, tmp_path, model):
+    metrics = _run(stores, model, tmp_path / f"run-{model}")
+    target = read_store(stores[0], "target")
+    rewards = read_store(tmp_path / f"run-{model}" / "rewards.zarr", "rewards")
+    n = len(target["rewards"])
+    assert rewards["raw"].shape == rewards["normalised"].shape == (2, n)
+    assert rewards["seeds"].tolist() == [0, 1] and rewards.attrs["params"]["pt"]["embed_dim"] == 16
+    assert ("rpt" in rewards.attrs["params"]) == (model == "rpt")
+    # normalised = raw * episode length / return range, per seed
+    episode = target["episode_id"]
+    for row in range(2):
+        ret = np.bincount(episode, weights=rewards["normalised"][row])
+        assert ret.max() - ret.min() == pytest.approx(60.0, rel=1e-4)
+    for key in ("heldout_accuracy", "heldout_oracle_accuracy", "oracle_accuracy_all_pairs", "return_pearson", "return_spearman"):
+        assert key in metrics and len(metrics["per_seed"]) == 2 and key in metrics["per_seed"][0]
+    assert metrics["label_oracle_agreement"] == pytest.approx(36 / 40, abs=0.03)
+    loaded, extra = load_checkpoint(tmp_path / f"run-{model}" / "seed1.pt")
+    assert extra["seed"] == 1 and loaded.arch.head == ("rpt" if model == "rpt" else "pt")
+
+
+def test_reward_stage_is_deterministic(stores, tmp_path):
+    _run(stores, "rpt", tmp_path / "a", seeds=1)
+    _run(stores, "rpt", tmp_path / "b", seeds=1)
+    a, b = (read_store(tmp_path / x / "rewards.zarr", "rewards")["raw"] for x in "ab")
+    assert np.array_equal(a, b)
+
+
+def test_reward_stage_names_a_bad_label_store(stores, tmp_path):
+    target, _, params = stores
+    result = CliRunner().invoke(app, ["reward", "--labels", str(tmp_path / "missing.zarr"), "--target", str(target),
+                                      "--out", str(tmp_path / "x"), "--params", str(params)])
+    assert result.exit_code == 2 and "missing.zarr" in result.output
+
+
+def test_rpt_params_rerun_only_rpt_members(repo_root):
+    """`dvc exp run -S rpt.lambda=...` must invalidate RPT runs only: check the resolved stages."""
+    from dvc.repo import Repo
+
+    with Repo(str(repo_root)) as repo:
+        stages = [s for s in repo.index.stages if s.name.startswith("reward@")]
+        assert stages, "dvc.yaml has no reward@<run> members"
+        for stage in stages:
+            tracked = {key for dep in stage.deps if hasattr(dep, "params") for key in dep.params}
+            model = "rpt" if stage.name.endswith("-rpt") else "pt_semi" if stage.name.endswith("-pt_semi") else "pt"
+            assert f"--model {model}" in stage.cmd
+            assert {"seed", "pt"} <= tracked
+            assert ("rpt" in tracked) == (model == "rpt") and ("semi" in tracked) == (model == "pt_semi"), stage.name
