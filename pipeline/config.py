@@ -7,6 +7,7 @@ allowed. Unknown keys are errors: a typo must never be silently ignored.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any, Literal
 
@@ -342,6 +343,17 @@ class LabelsConfig(Section):
         return self.num_labels_by_target.get(target, self.num_labels)
 
 
+class RunConfig(Section):
+    """One row cell of the results table: a pair, a label set, a reward model and a policy learner."""
+
+    source: str = Field(description="source task (one of `sources`)")
+    target: str = Field(description="target task (one of `targets`)")
+    labels: str = Field(description="label method (one of `labels.methods`)")
+    reward: Literal["pt", "rpt", "pt_semi"] = Field(description="reward model trained on the labels")
+    policy: Literal["iql"] = "iql"
+    seeds: int = Field(3, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
+
+
 class Config(Section):
     """Everything in params.yaml."""
 
@@ -361,6 +373,27 @@ class Config(Section):
     iql: IQLConfig = IQLConfig()
     eval: EvalConfig = EvalConfig()
     video: VideoConfig = VideoConfig()
+    runs: dict[str, RunConfig] = Field(default_factory=dict, description="named runs (a DVC foreach axis)")
+
+    @field_validator("runs")
+    @classmethod
+    def _run_names(cls, runs: dict[str, RunConfig]) -> dict[str, RunConfig]:
+        bad = [name for name in runs if not re.fullmatch(r"[a-z0-9][a-z0-9_.-]*", name)]
+        if bad:
+            raise ValueError(f"run names must be lowercase letters, digits, '-', '_' or '.': {bad}")
+        return runs
+
+    @model_validator(mode="after")
+    def _runs_refer_to_known_things(self) -> "Config":
+        for name, run in self.runs.items():
+            for key, value, allowed in (
+                ("source", run.source, self.sources),
+                ("target", run.target, self.targets),
+                ("labels", run.labels, self.labels.methods),
+            ):
+                if value not in allowed:
+                    raise ValueError(f"runs.{name}.{key} = {value!r} is not one of {list(allowed)}")
+        return self
 
     @field_validator("sources", "targets")
     @classmethod
@@ -381,8 +414,10 @@ def _format_errors(err: ValidationError, origin: str) -> str:
             allowed = ", ".join(parent.model_fields) if parent else "?"
             lines.append(f"  {key}: unknown key (allowed here: {allowed})")
             continue
-        value = item.get("input")
-        lines.append(f"  {key} = {value!r}: {item['msg']}")
+        if not item["loc"]:  # a cross-field check: its message names the keys itself
+            lines.append(f"  {item['msg'].removeprefix('Value error, ')}")
+            continue
+        lines.append(f"  {key} = {item.get('input')!r}: {item['msg']}")
     return "\n".join(lines)
 
 

@@ -88,3 +88,100 @@ def results_table(
     averages = ["—" if not v else f"{sum(v) / len(v):.1f}" for v in (sums[c] for c in columns)]
     lines.append("| average (ours) | " + " | ".join(averages) + " | |")
     return "\n".join(lines)
+
+
+def control_run_name(target: str) -> str:
+    """The label-free control (IQL on a constant reward) of a target task."""
+    return f"control-{target}"
+
+
+def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, float], list[str]]:
+    """Read every run's evaluation and every CPA label set's accuracy; list what is missing."""
+    results, missing = [], []
+    named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in cfg.runs.items()]
+    targets_in_runs = sorted({run.target for run in cfg.runs.values()})
+    for target in targets_in_runs:
+        for source in sorted({r.source for r in cfg.runs.values() if r.target == target}):
+            named.append((control_run_name(target), f"{source}->{target}", CONTROL_COLUMN))
+    for name, pair, column in named:
+        metrics = read_json(reports / "eval" / f"{name}.json")
+        if metrics is None:
+            missing.append(f"reports/eval/{name}.json")
+            continue
+        results.append(RunResult(pair=pair, column=column, success=[float(s) for s in metrics["success"]]))
+    accuracy = {}
+    for run in cfg.runs.values():
+        if run.labels == "cpa":
+            label_metrics = read_json(reports / "labels" / f"{run.source}-{run.target}-cpa.json")
+            if label_metrics is not None:
+                accuracy[f"{run.source}->{run.target}"] = float(label_metrics["accuracy"])
+    return results, accuracy, missing
+
+
+def label_table(cfg, reports: Path) -> str:
+    """Accuracy of every label set against the scripted oracle on the same pairs."""
+    lines = ["| pair | method | labels | accuracy | ones | solver failures |", "| --- | --- | --- | --- | --- | --- |"]
+    for source in cfg.sources:
+        for target in cfg.targets:
+            for method in cfg.labels.methods:
+                m = read_json(reports / "labels" / f"{source}-{target}-{method}.json")
+                if m is not None:
+                    lines.append(
+                        f"| {source}->{target} | {method} | {m['num_labels']} | {100 * m['accuracy']:.1f} | "
+                        f"{100 * m['fraction_ones']:.0f}% | {m.get('solver_failures', 0)} |"
+                    )
+    return "\n".join(lines)
+
+
+def plot_curves(cfg, reports: Path, out: Path) -> Path | None:
+    """Mean success over seeds against IQL steps, one line per run, one panel per pair."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(cfg.runs) + [control_run_name(t) for t in sorted({r.target for r in cfg.runs.values()})]
+    curves = {n: read_json(reports / "curves" / f"{n}.json") for n in names}
+    curves = {n: c for n, c in curves.items() if c}
+    if not curves:
+        return None
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, rows in curves.items():
+        ax.plot([r["step"] for r in rows], [100 * r["success_mean"] for r in rows], label=name, marker="o", ms=3)
+    ax.set_xlabel("IQL gradient steps")
+    ax.set_ylabel("success rate (%)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def build_report(cfg, reports: Path, paper: dict[str, Any]) -> str:
+    results, accuracy, missing = collect_results(cfg, reports)
+    curves_png = plot_curves(cfg, reports, reports / "plots" / "learning_curves.png")
+    videos = sorted((reports / "videos").glob("*")) if (reports / "videos").is_dir() else []
+    parts = [
+        "# Results",
+        "",
+        f"Profile: **{cfg.profile}**. Success rate in percent, mean ± std over seeds "
+        f"({cfg.eval.episodes} evaluation episodes per seed); each cell is `ours (paper)`. "
+        "The paper's numbers (Table 1) are from reports/paper_results.json; the paper used "
+        "Meta-World v2 with PEBBLE target datasets, 5 seeds and 1M IQL steps, so quick-profile "
+        "numbers are not comparable in scale.",
+        "",
+        results_table(results, accuracy, paper),
+        "",
+        "## Label sets",
+        "",
+        label_table(cfg, reports),
+    ]
+    if curves_png:
+        parts += ["", "## Learning curves", "", f"![learning curves]({curves_png.relative_to(reports)})"]
+    if videos:
+        parts += ["", "## Videos", ""] + [f"- [{v.name}]({v.relative_to(reports)})" for v in videos]
+    if missing:
+        parts += ["", "## Missing", ""] + [f"- {m} (stage not run)" for m in missing]
+    return "\n".join(parts) + "\n"

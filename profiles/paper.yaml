@@ -15,7 +15,7 @@ source:                 # source@<task>: the paper's M=4 trajectories of H=50 st
   expert_fraction: 0.5  # M/2 scripted expert, M/2 uniform random
 
 target:                 # target@<task>
-  collector: scripted   # scripted (fast mixture) | pebble (the paper's, see issue 3)
+  collector: pebble     # the paper's (App. C.2) | scripted (fast mixture)
   episode_length: 500   # Meta-World episodes are 500 steps
   segment_length: 50    # H of the candidate segments
   num_segments: 4000    # PEBBLE feedback buffers hold 2000-8000 pairs
@@ -27,6 +27,48 @@ target:                 # target@<task>
     random_episodes: 50
     random_hold: 10
     action_noise_std: 0.1
+  pebble:               # collector: pebble (issue 3): PEBBLE (BPref's Meta-World settings) on a scripted teacher
+    budget: {steps: 120000, max_feedback: 2000, reward_batch: 100}  # the paper's (App. C.2) per task:
+    budgets:            # labels spread over the run: sessions every num_interact steps from step 10k
+      window-open: {steps: 120000, max_feedback: 2000, reward_batch: 100}
+      door-close: {steps: 120000, max_feedback: 2000, reward_batch: 100}
+      drawer-open: {steps: 400000, max_feedback: 4000, reward_batch: 60}
+      sweep-into: {steps: 400000, max_feedback: 8000, reward_batch: 120}
+    seed_steps: 1000    # uniform-random steps before any update
+    unsup_steps: 9000   # SAC on the k-NN state-entropy reward, then the critic is reset
+    num_interact: 5000  # env steps between feedback sessions
+    sampling: disagreement  # disagreement (ensemble std over large_batch x reward_batch candidates) | uniform
+    large_batch: 10
+    query_window: 100   # queries come from the last 100 episodes (BPref's reward-model buffer)
+    ensemble_size: 3
+    reward_hidden_dim: 256
+    reward_hidden_depth: 3
+    reward_lr: 0.0003
+    reward_train_batch: 128
+    reward_epochs: 10   # passes over all feedback per session (stop early above 97% train accuracy)
+    reward_stop_accuracy: 0.97
+    reset_updates: 100  # SAC updates right after the critic reset
+    knn_k: 5
+    eval_every: 10000   # learning curve: reports/pebble/<task>.tsv
+    eval_episodes: 10
+    checkpoint_every: 5000  # data/target/.<task>.pebble-ckpt/, removed once the store is written
+    cpu_threads: 0      # torch's default (paper scale is meant for a GPU or a many-core machine)
+
+sac:                    # SAC of the pebble collector: BPref's Meta-World settings
+  hidden_dim: 256       # 3 x 256 actor and twin critics
+  hidden_depth: 3
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  alpha_lr: 0.0001
+  init_temperature: 0.1
+  learnable_temperature: true
+  batch_size: 512
+  discount: 0.99
+  tau: 0.005            # Polyak rate of the target critics
+  critic_target_update_every: 2
+  actor_update_every: 1
+  log_std_min: -5.0
+  log_std_max: 2.0
 
 cpa:                    # Cross-task Preference Alignment; also the pair sampling every label method shares
   clusters: 2           # K-means over the target's candidate segments (paper: 2)

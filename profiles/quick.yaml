@@ -27,6 +27,44 @@ target:                 # target@<task>
     random_episodes: 5
     random_hold: 10
     action_noise_std: 0.1
+  pebble:               # collector: pebble (issue 3): PEBBLE (BPref's Meta-World settings) on a scripted teacher
+    budget: {steps: 30000, max_feedback: 500, reward_batch: 100}   # laptop-sized; paper: 120k-400k steps
+    budgets: {}         # per-task overrides of budget, e.g. {door-close: {steps: ..., max_feedback: ..., reward_batch: ...}}
+    seed_steps: 1000    # uniform-random steps before any update
+    unsup_steps: 9000   # SAC on the k-NN state-entropy reward, then the critic is reset
+    num_interact: 5000  # env steps between feedback sessions
+    sampling: disagreement  # disagreement (ensemble std over large_batch x reward_batch candidates) | uniform
+    large_batch: 10
+    query_window: 100   # queries come from the last 100 episodes (BPref's reward-model buffer)
+    ensemble_size: 3
+    reward_hidden_dim: 256
+    reward_hidden_depth: 3
+    reward_lr: 0.0003
+    reward_train_batch: 128
+    reward_epochs: 10   # passes over all feedback per session (stop early above 97% train accuracy)
+    reward_stop_accuracy: 0.97
+    reset_updates: 100  # SAC updates right after the critic reset
+    knn_k: 5
+    eval_every: 5000    # learning curve: reports/pebble/<task>.tsv
+    eval_episodes: 10
+    checkpoint_every: 5000  # data/target/.<task>.pebble-ckpt/, removed once the store is written
+    cpu_threads: 1      # 1 thread: 2 spinning threads on a busy 2-core machine run ~10x slower
+
+sac:                    # SAC of the pebble collector: BPref's Meta-World settings
+  hidden_dim: 256       # 3 x 256 actor and twin critics
+  hidden_depth: 3
+  actor_lr: 0.0003
+  critic_lr: 0.0003
+  alpha_lr: 0.0001
+  init_temperature: 0.1
+  learnable_temperature: true
+  batch_size: 512
+  discount: 0.99
+  tau: 0.005            # Polyak rate of the target critics
+  critic_target_update_every: 2
+  actor_update_every: 1
+  log_std_min: -5.0
+  log_std_max: 2.0
 
 cpa:                    # Cross-task Preference Alignment; also the pair sampling every label method shares
   clusters: 2           # K-means over the target's candidate segments (paper: 2)

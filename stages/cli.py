@@ -8,6 +8,7 @@ from stages.evaluate import evaluate
 from stages.labels import labels
 from stages.policy import policy
 from stages.profile import profile
+from stages.report import report
 from stages.reward import reward
 from stages.source import source
 from stages.target import target
@@ -25,6 +26,7 @@ app.command()(profile)
 app.command()(reward)
 app.command()(policy)
 app.command()(evaluate)
+app.command()(report)
 
 if __name__ == "__main__":
     app()

@@ -102,3 +102,15 @@ def test_rpt_params_rerun_only_rpt_members(repo_root):
             assert f"--model {model}" in stage.cmd
             assert {"seed", "pt"} <= tracked
             assert ("rpt" in tracked) == (model == "rpt") and ("semi" in tracked) == (model == "pt_semi"), stage.name
+
+
+def test_reward_params_validate_with_clear_errors(repo_root):
+    from pipeline.config import ConfigError, load_config, parse_config
+
+    quick, paper = load_config(repo_root / "params.yaml"), load_config(repo_root / "profiles/paper.yaml")
+    assert paper.pt.embed_dim == 256 and paper.pt.lr == 1.0e-4 and quick.rpt.lambda_ == 0.1
+    assert (quick.rpt.samples, quick.rpt.eta, quick.rpt.alpha) == (5, 100.0, 0.01)
+    with pytest.raises(ConfigError, match=r"rpt.lambda = -1"):
+        parse_config({"rpt": {"lambda": -1}})
+    with pytest.raises(ConfigError, match=r"divisible by num_heads"):
+        parse_config({"pt": {"embed_dim": 30, "num_heads": 4}})

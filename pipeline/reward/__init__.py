@@ -100,7 +100,7 @@ def run_reward(labels: Store, target: Store, kind: str, pt: PTConfig, rpt: RPTCo
         "run": run, "model": kind, "target_task": target.attrs["task"], "labels": str(labels.path),
         "label_method": labels.attrs.get("method"), "source_task": labels.attrs.get("source_task"),
         "segment_length": int(target.attrs["segment_length"]), "params": params,
-        "history": result.history, "checkpoints": [f"seed{s}.pt" for s in seeds],
+        "seeds": list(seeds), "history": result.history, "checkpoints": [f"seed{s}.pt" for s in seeds],
     }
     arrays = {"raw": raw, "normalised": normalised, "scale": scale, "seeds": np.asarray(seeds, dtype=np.int64)}
     write_store(out_dir / "rewards.zarr", "rewards", arrays, attrs)

@@ -159,11 +159,9 @@ def pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, kind: s
         mean = out["reward"][:, : 2 * size].split(size, dim=1)
         log_var = out["log_var"][:, : 2 * size].split(size, dim=1)
         horizon = mean[0].shape[-1]
-        noise = batches.noise((2, rpt.samples, size, horizon)) if training else torch.zeros(
-            (pairs.shape[0], 2, 1, size, horizon), device=batches.device)
-        parts = rpt_loss(mean, log_var, label, (noise[:, 0], noise[:, 1]), rpt.lambda_, rpt.alpha, rpt.eta,
-                         rpt.entropy_reduction, rpt.aggregate)
-        return parts
+        noise = batches.noise((2, rpt.samples, size, horizon))
+        return rpt_loss(mean, log_var, label, (noise[:, 0], noise[:, 1]), rpt.lambda_, rpt.alpha, rpt.eta,
+                        rpt.entropy_reduction, rpt.aggregate)
     score = out["score"]
     ce = preference_ce(score[:, :size], score[:, size : 2 * size], label)
     parts = {"loss": ce, "ce_mean": ce}
