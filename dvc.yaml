@@ -79,18 +79,14 @@ stages:
           cache: false
 
   reward:               # reward@<run>: PT | RPT | PT+Semi for all seeds of a run, batched; relabels the target
-    foreach:            # run = <source>-<target>-<label method>-<model>; `group` is the model's own params group
-      faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, method: scripted, model: pt, group: pt, seeds: 3}
-      faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, method: similarity, model: pt, group: pt, seeds: 3}
-      faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, method: cpa, model: pt, group: pt, seeds: 3}
-      faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, method: cpa, model: rpt, group: rpt, seeds: 3}
+    foreach: ${runs}    # runs in params.yaml; the model's own group (pt, rpt, pt_semi) is tracked by its runs only
     do:
       cmd: >-
-        pearl reward --labels data/labels/${item.source}-${item.target}-${item.method}.zarr
-        --target data/target/${item.target}.zarr --model ${item.model} --seeds ${item.seeds}
+        pearl reward --labels data/labels/${item.source}-${item.target}-${item.labels}.zarr
+        --target data/target/${item.target}.zarr --model ${item.reward} --seeds ${item.seeds}
         --out data/rewards/${key} --metrics reports/rewards/${key}.json
       deps:
-        - data/labels/${item.source}-${item.target}-${item.method}.zarr
+        - data/labels/${item.source}-${item.target}-${item.labels}.zarr
         - data/target/${item.target}.zarr
         - pipeline/reward/__init__.py
         - pipeline/reward/transformer.py
@@ -98,13 +94,102 @@ stages:
         - pipeline/reward/losses.py
         - pipeline/reward/relabel.py
         - pipeline/artifacts.py
-      params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds semi (group: semi)
+      params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
         - seed
         - device
         - pt
-        - ${item.group}
+        - ${item.reward}
       outs:
         - data/rewards/${key}
       metrics:
         - reports/rewards/${key}.json:
             cache: false
+
+  policy:               # policy@<run>: IQL on the run's relabelled rewards, all seeds batched
+    foreach: ${runs}
+    do:
+      cmd: >-
+        pearl policy --target data/target/${item.target}.zarr --rewards data/rewards/${key}/rewards.zarr
+        --out data/policies/${key} --curves reports/curves/${key}.tsv
+      deps:
+        - data/target/${item.target}.zarr
+        - data/rewards/${key}
+        - pipeline/rl/iql.py
+        - pipeline/rl/nets.py
+        - pipeline/evaluate.py
+        - pipeline/artifacts.py
+      params:
+        - seed
+        - device
+        - iql
+        - eval
+      outs:
+        - data/policies/${key}
+      plots:
+        - reports/curves/${key}.tsv:
+            cache: false
+            x: step
+            y: success_mean
+
+  evaluate:             # evaluate@<run>: success over eval.episodes seeded episodes per seed, and a video
+    foreach: ${runs}
+    do:
+      cmd: pearl evaluate --policy data/policies/${key} --out reports/eval/${key}.json --video reports/videos/${key}.gif
+      deps:
+        - data/policies/${key}
+        - pipeline/evaluate.py
+        - pipeline/video.py
+      params:
+        - device
+        - eval
+        - video
+      metrics:          # the video (if video.enabled) is written beside, untracked
+        - reports/eval/${key}.json:
+            cache: false
+
+  control:              # control@<target>: IQL on a constant reward (no preference information at all)
+    matrix:
+      target: ${targets}
+    cmd: >-
+      pearl policy --target data/target/${item.target}.zarr --rewards constant --seeds 0-2
+      --out data/policies/control-${item.target} --curves reports/curves/control-${item.target}.tsv
+      && pearl evaluate --policy data/policies/control-${item.target} --out reports/eval/control-${item.target}.json
+      --video reports/videos/control-${item.target}.gif
+    deps:
+      - data/target/${item.target}.zarr
+      - pipeline/rl/iql.py
+      - pipeline/rl/nets.py
+      - pipeline/evaluate.py
+      - pipeline/video.py
+    params:
+      - seed
+      - device
+      - iql
+      - eval
+      - video
+    outs:
+      - data/policies/control-${item.target}
+    metrics:
+      - reports/eval/control-${item.target}.json:
+          cache: false
+    plots:
+      - reports/curves/control-${item.target}.tsv:
+          cache: false
+          x: step
+          y: success_mean
+
+  report:               # reports/results.md: Table 1 layout, ours beside the paper's
+    cmd: pearl report --out reports/results.md
+    deps:
+      - reports/eval
+      - reports/labels
+      - reports/paper_results.json
+      - pipeline/report.py
+    params:
+      - runs
+      - eval.episodes
+    outs:
+      - reports/results.md:
+          cache: false
+      - reports/plots/learning_curves.png:
+          cache: false

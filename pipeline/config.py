@@ -369,7 +369,7 @@ class Config(Section):
     sac: SACConfig = SACConfig()
     pt: PTConfig = PTConfig()
     rpt: RPTConfig = RPTConfig()
-    semi: SemiConfig = SemiConfig()
+    pt_semi: SemiConfig = SemiConfig()
     iql: IQLConfig = IQLConfig()
     eval: EvalConfig = EvalConfig()
     video: VideoConfig = VideoConfig()

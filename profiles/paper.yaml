@@ -161,7 +161,50 @@ rpt:                    # Robust PT (Eq. 7-10), paper defaults
   min_log_var: -10.0
   max_log_var: 10.0
 
-semi:                   # PT+Semi (SURF): pseudo-labels of confident unlabelled target pairs
+pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled target pairs
   tau: 0.99
   lambda_semi: 1.0
   unlabeled_batch: 256
+
+# Runs: the eight Meta-World pairs of Table 1 (Robomimic pairs and IPL join with issues 7 and 8).
+runs:
+  button-press-window-open-scripted-pt: {source: button-press, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  button-press-window-open-scripted-pt_semi: {source: button-press, target: window-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  button-press-window-open-similarity-pt: {source: button-press, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  button-press-window-open-cpa-pt: {source: button-press, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  button-press-window-open-cpa-rpt: {source: button-press, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  button-press-door-close-scripted-pt: {source: button-press, target: door-close, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  button-press-door-close-scripted-pt_semi: {source: button-press, target: door-close, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  button-press-door-close-similarity-pt: {source: button-press, target: door-close, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  button-press-door-close-cpa-pt: {source: button-press, target: door-close, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  button-press-door-close-cpa-rpt: {source: button-press, target: door-close, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  button-press-drawer-open-scripted-pt: {source: button-press, target: drawer-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  button-press-drawer-open-scripted-pt_semi: {source: button-press, target: drawer-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  button-press-drawer-open-similarity-pt: {source: button-press, target: drawer-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  button-press-drawer-open-cpa-pt: {source: button-press, target: drawer-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  button-press-drawer-open-cpa-rpt: {source: button-press, target: drawer-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  button-press-sweep-into-scripted-pt: {source: button-press, target: sweep-into, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  button-press-sweep-into-scripted-pt_semi: {source: button-press, target: sweep-into, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  button-press-sweep-into-similarity-pt: {source: button-press, target: sweep-into, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  button-press-sweep-into-cpa-pt: {source: button-press, target: sweep-into, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  button-press-sweep-into-cpa-rpt: {source: button-press, target: sweep-into, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  faucet-close-window-open-scripted-pt_semi: {source: faucet-close, target: window-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  faucet-close-door-close-scripted-pt: {source: faucet-close, target: door-close, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  faucet-close-door-close-scripted-pt_semi: {source: faucet-close, target: door-close, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  faucet-close-door-close-similarity-pt: {source: faucet-close, target: door-close, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  faucet-close-door-close-cpa-pt: {source: faucet-close, target: door-close, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  faucet-close-door-close-cpa-rpt: {source: faucet-close, target: door-close, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  faucet-close-drawer-open-scripted-pt: {source: faucet-close, target: drawer-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  faucet-close-drawer-open-scripted-pt_semi: {source: faucet-close, target: drawer-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  faucet-close-drawer-open-similarity-pt: {source: faucet-close, target: drawer-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  faucet-close-drawer-open-cpa-pt: {source: faucet-close, target: drawer-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  faucet-close-drawer-open-cpa-rpt: {source: faucet-close, target: drawer-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  faucet-close-sweep-into-scripted-pt: {source: faucet-close, target: sweep-into, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  faucet-close-sweep-into-scripted-pt_semi: {source: faucet-close, target: sweep-into, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  faucet-close-sweep-into-similarity-pt: {source: faucet-close, target: sweep-into, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  faucet-close-sweep-into-cpa-pt: {source: faucet-close, target: sweep-into, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  faucet-close-sweep-into-cpa-rpt: {source: faucet-close, target: sweep-into, labels: cpa, reward: rpt, policy: iql, seeds: 5}

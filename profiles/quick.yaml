@@ -157,7 +157,15 @@ rpt:                    # Robust PT (Eq. 7-10), paper defaults
   min_log_var: -10.0
   max_log_var: 10.0
 
-semi:                   # PT+Semi (SURF): pseudo-labels of confident unlabelled target pairs
+pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled target pairs
   tau: 0.99
   lambda_semi: 1.0
   unlabeled_batch: 256
+
+# Runs: one cell of the results table each (reward@, policy@, evaluate@<run> stages). The
+# label-free control (IQL on a constant reward) runs once per target as control@<target>.
+runs:
+  faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 3}
+  faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 3}
+  faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 3}
+  faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 3}

@@ -36,9 +36,9 @@ def reward(
         if model == "rpt":
             provenance["rpt"] = cfg.rpt.model_dump(mode="json", by_alias=True)
         if model == "pt_semi":
-            provenance["semi"] = to_params(cfg.semi)
+            provenance["pt_semi"] = to_params(cfg.pt_semi)
         run = out.name
-        result = run_reward(label_store, target_store, model, cfg.pt, cfg.rpt, cfg.semi,
+        result = run_reward(label_store, target_store, model, cfg.pt, cfg.rpt, cfg.pt_semi,
                             [cfg.seed + i for i in range(seeds)], out, resolve_device(cfg.device), provenance, run)
         metrics = metrics or Path("reports/rewards") / f"{run}.json"
         metrics.parent.mkdir(parents=True, exist_ok=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from pipeline.reward.losses import preference_ce, pseudo_label_ce, rpt_loss, segment_entropy
@@ -97,6 +98,7 @@ def _train_entropy(alpha: float, eta: float, steps: int = 60) -> tuple[float, fl
     return start, out["entropy"].item()
 
 
+@pytest.mark.slow
 def test_entropy_floor_stops_variance_collapse():
     start, free = _train_entropy(alpha=0.0, eta=0.0)
     _, floored = _train_entropy(alpha=1.0, eta=start)

@@ -32,6 +32,7 @@ def synthetic(num_segments: int, num_pairs: int, seed: int = 0) -> PreferenceDat
 TINY = dict(embed_dim=32, num_heads=2, pref_attn_dim=16, batch_size=128, warmup_fraction=0.05)
 
 
+@pytest.mark.slow
 def test_pt_with_preference_attention_learns_a_known_reward():
     data = synthetic(300, 600)
     pt = PTConfig(**{**TINY, "batch_size": 64}, epochs=8, lr=3e-3, dropout=0.0, holdout_fraction=0.25)

@@ -101,7 +101,7 @@ def test_rpt_params_rerun_only_rpt_members(repo_root):
             model = "rpt" if stage.name.endswith("-rpt") else "pt_semi" if stage.name.endswith("-pt_semi") else "pt"
             assert f"--model {model}" in stage.cmd
             assert {"seed", "pt"} <= tracked
-            assert ("rpt" in tracked) == (model == "rpt") and ("semi" in tracked) == (model == "pt_semi"), stage.name
+            assert ("rpt" in tracked) == (model == "rpt") and ("pt_semi" in tracked) == (model == "pt_semi"), stage.name
 
 
 def test_reward_params_validate_with_clear_errors(repo_root):

@@ -349,20 +349,19 @@ def collect_pebble(
     steps = run.budget.steps
     started, first_step = time.perf_counter(), run.step
     obs = run.env.reset()
-    bar = tqdm(total=steps, initial=run.step, desc=f"target {task} (pebble)", unit="step", smoothing=0.05)
-    while run.step < steps:
-        random_phase = run.step < run.p.seed_steps
-        action = run.rng.uniform(-1.0, 1.0, run.env.action_dim).astype(np.float32) if random_phase else run.agent.act(obs, sample=True)
-        result = run.env.step(action)
-        run.buffer.add(obs, np.clip(action, -1.0, 1.0), result.reward, result.success, result.obs, result.truncated, run.episode)
-        obs, run.step = result.obs, run.step + 1
-        run.learn()
-        bar.update(1)
-        if result.truncated:
-            run.episode += 1
-            _episode_boundary(run, ckpt, bar, on_checkpoint)
-            obs = run.env.reset()
-    bar.close()
+    with tqdm(total=steps, initial=run.step, desc=f"target {task} (pebble)", unit="step", smoothing=0.05) as bar:
+        while run.step < steps:
+            random_phase = run.step < run.p.seed_steps
+            action = run.rng.uniform(-1.0, 1.0, run.env.action_dim).astype(np.float32) if random_phase else run.agent.act(obs, sample=True)
+            result = run.env.step(action)
+            run.buffer.add(obs, np.clip(action, -1.0, 1.0), result.reward, result.success, result.obs, result.truncated, run.episode)
+            obs, run.step = result.obs, run.step + 1
+            run.learn()
+            bar.update(1)
+            if result.truncated:
+                run.episode += 1
+                _episode_boundary(run, ckpt, bar, on_checkpoint)
+                obs = run.env.reset()
     if not run.curve or run.curve[-1]["step"] != run.step:
         run.record_evaluation()
     elapsed = time.perf_counter() - started
