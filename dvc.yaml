@@ -11,9 +11,14 @@ stages:
       - pipeline/envs/metaworld.py
       - pipeline/labels/teacher.py
       - pipeline/artifacts.py
+      - pipeline/envs/robomimic.py          # Robomimic sources (issue 7)
+      - pipeline/collect/robomimic_source.py
+      - pipeline/collect/robomimic_mh.py
+      - pipeline/collect/robomimic_hdf5.py
     params:
       - seed
       - source
+      - robomimic
     outs:
       - data/source/${item.task}.zarr
 
@@ -31,11 +36,15 @@ stages:
       - pipeline/envs/metaworld.py
       - pipeline/labels/teacher.py
       - pipeline/artifacts.py
+      - pipeline/envs/robomimic.py          # Robomimic targets (issue 7)
+      - pipeline/collect/robomimic_mh.py
+      - pipeline/collect/robomimic_hdf5.py
     params:
       - seed
       - device            # PEBBLE trains on it
       - target
       - sac               # read by the pebble collector only
+      - robomimic         # read for Robomimic tasks only
     outs:
       - data/target/${item.task}.zarr
     plots:                # PEBBLE learning curve (header only with the scripted collector)

@@ -50,6 +50,20 @@ target:                 # target@<task>
     checkpoint_every: 5000  # data/target/.<task>.pebble-ckpt/, removed once the store is written
     cpu_threads: 1      # 1 thread: 2 spinning threads on a busy 2-core machine run ~10x slower
 
+robomimic:              # Robomimic tasks (<lift|can|square>-<mh|ph> in sources/targets; issue 7). Off here: no Robomimic task listed
+  collector: scripted_mh  # scripted_mh (generated MH-like demos, also written to data/robomimic/<task>.hdf5) | robomimic_hdf5 (real files)
+  horizons: {lift: 400, can: 500, square: 800}   # max steps per demo/episode (Square's worse operators need ~700)
+  demos_per_operator: 2 # Robomimic MH: 50 per operator, 2 operators per level
+  levels: [better, okay, worse]
+  linger: 5             # steps a demo goes on after the first success
+  oracle: proficiency   # teacher: higher level wins, then dense progress | dense_progress | sparse
+  segment_length: 100   # H (paper: 100)
+  num_segments: 500
+  hdf5_paths: {}        # robomimic_hdf5: {square: .../square/mh/low_dim.hdf5, can: ..., lift: ...}
+  filter_key: null      # e.g. train: only demos of mask/<filter_key>
+  source_best: 2        # source@square-mh: best 2 demos by the teacher + 2 random trajectories (paper)
+  source_random: 2
+
 sac:                    # SAC of the pebble collector: BPref's Meta-World settings
   hidden_dim: 256       # 3 x 256 actor and twin critics
   hidden_depth: 3
@@ -106,9 +120,12 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   max_weight: 100.0     # exp-advantage weights clipped, as IQL
   dropout: 0.0          # actor dropout (Robomimic: 0.1)
   tau: 0.005            # target-critic Polyak rate
-  steps: 5000           # gradient steps (PT's code: 1e6)
+  # measured on the quick scripted window-open store (13/25 episodes succeed), seed 0, 20 eval episodes:
+  # ground truth 0.50-0.55 after an 8k-step run (IQL ~ behaviour cloning: Q not yet propagated), 0.90
+  # after a 20k-step run (0.9 on the curve from 10k); constant-reward control 0.35 (8k), 0.40 (20k).
+  steps: 10000          # gradient steps (PT's code: 1e6)
   batch_size: 256
-  eval_interval: 1000   # learning-curve point every N steps
+  eval_interval: 2500   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
   threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
 

@@ -76,7 +76,9 @@ def stage_peak_memory(seeds: int, steps: int) -> dict:
         cmd = [sys.executable, "-m", "stages.cli", "policy", "--target", str(TARGET), "--rewards", "ground-truth",
                "--seeds", f"0-{seeds - 1}", "--out", f"{tmp}/bench", "--curves", f"{tmp}/curve.tsv", "--params", str(p)]
         start = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode:
+            raise RuntimeError(f"policy stage failed ({done.returncode}): {done.stderr[-2000:]}")
         wall = time.perf_counter() - start
     return {"seeds": seeds, "steps": steps, "wall_s": wall, "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
 

@@ -93,6 +93,10 @@ SCHEMAS: dict[str, Schema] = {
         required_attrs=("task", "segment_length", "obs_dim", "action_dim", "collector"),
         optional_arrays={
             "quality_level": ArraySpec(1, "i", "N"),
+            # Robomimic (pipeline/collect/robomimic_hdf5.py): operator, sparse task and shaped rewards
+            "operator_id": ArraySpec(1, "i", "N"),
+            "env_rewards": ArraySpec(1, "f", "N"),
+            "dense_rewards": ArraySpec(1, "f", "N"),
             # PEBBLE's feedback buffer: pair p = (segment_start[query_first[p]], ...[query_second[p]])
             "query_first": ArraySpec(1, "i", "Q"),
             "query_second": ArraySpec(1, "i", "Q"),

@@ -28,12 +28,16 @@ class Section(BaseModel):
 
 
 def _check_metaworld_task(task: str) -> str:
+    """A Meta-World v3 task name, or a Robomimic one (``lift-mh``, ``can-mh``, ``square-mh``, ...)."""
     from pipeline.envs.metaworld import UnknownTaskError, check_task
+    from pipeline.envs.robomimic import is_robomimic_task, robomimic_tasks
 
+    if is_robomimic_task(task):
+        return task
     try:
         return check_task(task)
     except UnknownTaskError as err:
-        raise ValueError(str(err)) from None
+        raise ValueError(f"{err}; or a Robomimic task: {', '.join(robomimic_tasks())}") from None
 
 
 class SourceConfig(Section):
@@ -152,6 +156,41 @@ class TargetConfig(Section):
             raise ValueError(
                 f"segment_length={self.segment_length} exceeds episode_length={self.episode_length}"
             )
+        return self
+
+
+class RobomimicConfig(Section):
+    """Robomimic tasks on robosuite 1.5 (``<lift|can|square>-<mh|ph>`` in sources/targets; issue 7).
+
+    ``scripted_mh`` generates an MH-like dataset with scripted operators (2 per level, written to
+    ``data/robomimic/<task>.hdf5`` in Robomimic's layout, then converted); ``robomimic_hdf5``
+    imports a real ``low_dim.hdf5`` from ``hdf5_paths[<lift|can|square>]``. ``oracle`` is the
+    scripted teacher that defines the store's rewards (pipeline/collect/robomimic_hdf5.py).
+    """
+
+    collector: Literal["scripted_mh", "robomimic_hdf5"] = "scripted_mh"
+    horizons: dict[Literal["lift", "can", "square"], int] = Field(
+        default_factory=lambda: {"lift": 400, "can": 500, "square": 800},
+        description="max steps of a demonstration / evaluation episode per task")
+    demos_per_operator: int = Field(50, ge=1, le=100_000, description="Robomimic MH: 50 per operator, 6 operators")
+    levels: tuple[Literal["better", "okay", "worse"], ...] = Field(("better", "okay", "worse"), min_length=1)
+    linger: int = Field(5, ge=0, le=1000, description="steps a demo goes on after the first success")
+    oracle: Literal["proficiency", "dense_progress", "sparse"] = Field(
+        "proficiency", description="teacher: higher level first, then dense progress | dense progress | sparse success")
+    segment_length: int = Field(100, ge=2, le=1000, description="H of source trajectories and target segments (paper: 100)")
+    num_segments: int = Field(500, ge=2, le=10_000_000, description="candidate target segments drawn for labelling")
+    hdf5_paths: dict[Literal["lift", "can", "square"], str] = Field(
+        default_factory=dict, description="robomimic_hdf5: low_dim.hdf5 per task, e.g. {can: /data/can/mh/low_dim.hdf5}")
+    filter_key: str | None = Field(None, description="robomimic_hdf5: only demos of mask/<filter_key>, e.g. train")
+    source_best: int = Field(2, ge=0, le=1000, description="source: the best demos by the oracle (paper: 2)")
+    source_random: int = Field(2, ge=0, le=1000, description="source: uniform-random trajectories (paper: 2)")
+
+    @model_validator(mode="after")
+    def _source_has_pairs(self) -> "RobomimicConfig":
+        if self.source_best + self.source_random < 2:
+            raise ValueError("source_best + source_random must be at least 2 (pairs need two trajectories)")
+        if any(h < self.segment_length for h in self.horizons.values()):
+            raise ValueError(f"every horizon must be >= segment_length={self.segment_length}, got {self.horizons}")
         return self
 
 
@@ -364,6 +403,7 @@ class Config(Section):
     targets: tuple[str, ...] = Field(("window-open",), min_length=1, description="target tasks (a DVC matrix axis)")
     source: SourceConfig = SourceConfig()
     target: TargetConfig = TargetConfig()
+    robomimic: RobomimicConfig = RobomimicConfig()
     cpa: CPAConfig = CPAConfig()
     labels: LabelsConfig = LabelsConfig()
     sac: SACConfig = SACConfig()

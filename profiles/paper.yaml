@@ -54,6 +54,20 @@ target:                 # target@<task>
     checkpoint_every: 5000  # data/target/.<task>.pebble-ckpt/, removed once the store is written
     cpu_threads: 0      # torch's default (paper scale is meant for a GPU or a many-core machine)
 
+robomimic:              # Robomimic tasks (<lift|can|square>-<mh|ph> in sources/targets; issue 7). Paper pairs: square-mh -> can-mh, lift-mh (add them to sources/targets)
+  collector: scripted_mh  # scripted_mh (generated MH-like demos, also written to data/robomimic/<task>.hdf5) | robomimic_hdf5 (real files)
+  horizons: {lift: 400, can: 500, square: 800}   # max steps per demo/episode (Square's worse operators need ~700)
+  demos_per_operator: 50 # Robomimic MH: 50 per operator, 2 operators per level
+  levels: [better, okay, worse]
+  linger: 5             # steps a demo goes on after the first success
+  oracle: proficiency   # teacher: higher level wins, then dense progress | dense_progress | sparse
+  segment_length: 100   # H (paper: 100)
+  num_segments: 500
+  hdf5_paths: {}        # robomimic_hdf5: {square: .../square/mh/low_dim.hdf5, can: ..., lift: ...}
+  filter_key: null      # e.g. train: only demos of mask/<filter_key>
+  source_best: 2        # source@square-mh: best 2 demos by the teacher + 2 random trajectories (paper)
+  source_random: 2
+
 sac:                    # SAC of the pebble collector: BPref's Meta-World settings
   hidden_dim: 256       # 3 x 256 actor and twin critics
   hidden_depth: 3
@@ -88,7 +102,7 @@ cpa:                    # Cross-task Preference Alignment; also the pair samplin
 labels:                 # labels@<source>-<target>-<method>
   methods: [scripted, similarity, cpa, cpa_fused]   # DVC matrix axis (also: noisy, mixed)
   num_labels: 100       # labels per set
-  num_labels_by_target: {window-open: 100, door-close: 100, drawer-open: 500, sweep-into: 1000}   # the paper's counts
+  num_labels_by_target: {window-open: 100, door-close: 100, drawer-open: 500, sweep-into: 1000, can-mh: 500, lift-mh: 500}   # the paper's counts
   scripted: {}          # the oracle: ground-truth segment returns, 1 = second preferred, ties 0.5
   similarity: {}        # PT+Sim: label of the nearest source pair under cpa.cost (no OT)
   cpa: {}               # the paper's CPA, solver knobs in `cpa`

@@ -11,6 +11,7 @@ from pipeline.collect.pebble_curve import write_learning_curve
 from pipeline.collect.scripted import collect_scripted
 from pipeline.config import to_params
 from pipeline.envs.metaworld import check_task
+from pipeline.envs.robomimic import is_robomimic_task
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
 
@@ -25,9 +26,19 @@ def target(
     sac for PEBBLE)."""
     with friendly_errors():
         cfg = config(params)
-        check_task(task)
+        if not is_robomimic_task(task):
+            check_task(task)
         out = out or Path(f"data/target/{task}.zarr")
-        if cfg.target.collector == "pebble":
+        if is_robomimic_task(task):  # issue 7: robosuite MH demos, generated or from a real hdf5
+            from pipeline.collect.robomimic_hdf5 import collect_robomimic_hdf5
+            from pipeline.collect.robomimic_mh import collect_scripted_mh
+
+            if cfg.robomimic.collector == "robomimic_hdf5":
+                arrays, attrs = collect_robomimic_hdf5(task, cfg)
+            else:
+                arrays, attrs = collect_scripted_mh(task, cfg, Path(f"data/robomimic/{task}.hdf5"))
+            attrs["params"] = {"seed": cfg.seed, "robomimic": to_params(cfg.robomimic)}
+        elif cfg.target.collector == "pebble":
             from pipeline.collect.pebble import collect_pebble, remove_checkpoint  # heavy: torch
 
             arrays, attrs = collect_pebble(task, cfg, out)
@@ -44,4 +55,8 @@ def target(
             typer.echo(f"  {attrs['labels']} labels, final success {attrs['final_success_rate']:.2f}, "
                        f"mean held-out reward accuracy {attrs['mean_heldout_accuracy']}")
         for level in attrs.get("levels", []):
+            if "group" in level:  # Robomimic: per proficiency level and operator
+                typer.echo(f"  {level['group']}: {level['demos']} demos, success {level['success_rate']:.2f}, "
+                           f"mean length {level['mean_length']:.0f}")
+                continue
             typer.echo(f"  {level['policy']}: success {level['success_rate']:.2f}, return {level['mean_return']:.0f}")

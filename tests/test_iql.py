@@ -137,3 +137,18 @@ def test_iql_beats_random_on_window_open():
     rand = evaluate_policies(random_policy(4, seed=0), 2, 4, pool, env_seed=1000, stop_on_success=False)
     assert not rand.success.any()
     assert (learned.returns.mean(1) > 1.5 * rand.returns.mean()).all(), (learned.returns.mean(1), rand.returns.mean())
+
+
+def test_rewards_store_rows_follow_seeds(tiny_data, tmp_path):
+    from pipeline.artifacts import ArtifactError, write_store
+
+    n = len(tiny_data["actions"])
+    raw = np.stack([np.full(n, 1.0), np.full(n, 2.0)]).astype(np.float32)
+    arrays = {"raw": raw, "normalised": raw * 3, "scale": np.array([3.0, 3.0], np.float32), "seeds": np.array([4, 7])}
+    attrs = {"model": "pt", "target_task": TASK, "labels": "scripted", "segment_length": 10}
+    path = write_store(tmp_path / "rewards.zarr", "rewards", arrays, attrs)
+    rewards, meta = resolve_rewards(str(path), tiny_data, [7, 4], IQLConfig())
+    np.testing.assert_array_equal(rewards[:, 0], [6.0, 3.0])
+    assert meta["reward_model"] == "pt" and meta["reward_scale"] == [3.0, 3.0]
+    with pytest.raises(ArtifactError, match=r"seeds \[5\]"):
+        resolve_rewards(str(path), tiny_data, [4, 5], IQLConfig())

@@ -188,3 +188,6 @@ def test_budget_without_feedback_steps_is_a_config_error():
     params["target"]["pebble"]["budgets"] = {"window-opne": {"steps": 5000, "max_feedback": 10, "reward_batch": 5}}
     with pytest.raises(ConfigError, match="window-opne"):
         parse_config(params)
+    params = tiny_params(seed_steps=10, unsup_steps=10)
+    with pytest.raises(ConfigError, match="target.segment_length"):
+        PebbleRun(TASK, parse_config(params))

@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from pipeline.collect.pebble_reward import RewardEnsemble, disagreement
 from pipeline.collect.scripted import valid_segment_starts
-from pipeline.config import Config, PebbleBudget, resolve_device, to_params
+from pipeline.config import Config, ConfigError, PebbleBudget, resolve_device, to_params
 from pipeline.envs.metaworld import ENV_VERSION, MetaWorldEnv
 from pipeline.labels.teacher import pair_labels
 from pipeline.rl.sac import SAC, Batch
@@ -172,6 +172,9 @@ class PebbleRun:
         if self.device == "cpu" and self.p.cpu_threads:
             torch.set_num_threads(self.p.cpu_threads)
         self.length = cfg.target.segment_length
+        if self.p.seed_steps + self.p.unsup_steps < self.length:
+            raise ConfigError(f"target.pebble.seed_steps + unsup_steps = {self.p.seed_steps + self.p.unsup_steps} "
+                              f"is shorter than one segment (target.segment_length = {self.length})")
         self.env = MetaWorldEnv(task, seed=cfg.seed, max_steps=cfg.target.episode_length)
         self.eval_env = MetaWorldEnv(task, seed=cfg.seed + EVAL_SEED_OFFSET, max_steps=cfg.target.episode_length)
         self.rng = np.random.default_rng(cfg.seed)
@@ -234,11 +237,8 @@ class PebbleRun:
         b = self.buffer
         starts = valid_segment_starts(b.episode_id[: b.size], self.length)
         starts = starts[b.episode_id[starts] > self.episode - self.p.query_window]
-        if len(starts) == 0:
-            raise ValueError(
-                f"no {self.length}-step segment in the replay buffer at step {self.step}: "
-                f"target.pebble seed_steps + unsup_steps must exceed target.segment_length"
-            )
+        if len(starts) == 0:  # excluded by the check in __init__
+            raise RuntimeError(f"no {self.length}-step segment in the last {self.p.query_window} episodes at step {self.step}")
         return starts
 
     def query(self, count: int, uniform: bool) -> tuple[np.ndarray, np.ndarray]:

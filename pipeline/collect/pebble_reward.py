@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pipeline.config import PebbleConfig
+from pipeline.rl.sac import adam
 
 
 def reward_mlp(in_dim: int, hidden_dim: int, depth: int) -> nn.Sequential:
@@ -33,7 +34,7 @@ class RewardEnsemble(nn.Module):
             for _ in range(cfg.ensemble_size)
         )
         self.to(self.device)
-        self.optimizer = torch.optim.Adam(self.parameters(), lr=cfg.reward_lr, fused=True)
+        self.optimizer = adam(self.parameters(), cfg.reward_lr)
 
     def forward(self, sa: torch.Tensor) -> torch.Tensor:
         """Per-member rewards ``(E, *sa.shape[:-1])`` of state-action inputs ``(..., d)``."""

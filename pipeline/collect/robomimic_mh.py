@@ -15,7 +15,8 @@ and the target store is built from that file by the same importer that reads rea
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -323,7 +324,9 @@ class ScriptedOperator:
             return self._noisy(np.array([0, 0, 0, 0, 0, 0, self.grip]), scale=0.3)
         if s.hesitate_prob and self.rng.random() < s.hesitate_prob:
             self.pause_left = int(self.rng.integers(*s.hesitate_steps)) if s.hesitate_steps[1] else 0
-        if self.index >= len(self.plan):  # plan done: hold still
+        if self.index >= len(self.plan):  # plan done: hold still, or start over if it did not work
+            if not self.scene.env.env._check_success():
+                self._restart()
             return np.array([0, 0, 0, 0, 0, 0, self.grip])
         self._check_lost()
         wp = self.plan[self.index]
@@ -477,11 +480,20 @@ def level_summary(demos: list[Demo]) -> list[dict]:
     return rows
 
 
-def write_generated_hdf5(path: Path, task: str, demos: list[Demo], env_args: str) -> Path:
-    from pipeline.collect.robomimic_hdf5 import write_robomimic_hdf5
+def collect_scripted_mh(task: str, cfg, hdf5_path: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """Collector ``scripted_mh``: generate the demos of ``cfg.robomimic`` (a Config), write them to
+    ``hdf5_path`` in Robomimic's layout and convert that file into the target store's arrays."""
+    from pipeline.collect.robomimic_hdf5 import hdf5_target, write_robomimic_hdf5
 
-    return write_robomimic_hdf5(path, demos, env_args, task)
-
-
-__all__ = ["LEVELS", "OperatorStyle", "operator_styles", "ScriptedOperator", "Demo", "record_demo",
-           "generate_demos", "level_summary", "write_generated_hdf5", "base_task"]
+    rm = cfg.robomimic
+    horizon = rm.horizons[base_task(task)]
+    start = time.perf_counter()
+    demos, env_args = generate_demos(task, rm.demos_per_operator, horizon, cfg.seed, rm.linger, rm.levels)
+    seconds = time.perf_counter() - start
+    write_robomimic_hdf5(hdf5_path, demos, env_args, task)
+    arrays, attrs = hdf5_target(task, hdf5_path, cfg, collector="scripted_mh")
+    steps = int(sum(len(d) for d in demos))
+    attrs.update(generation={"env_steps": steps, "seconds": round(seconds, 1),
+                             "steps_per_second": round(steps / max(seconds, 1e-9), 1)},
+                 operators=[asdict(s) for s in operator_styles(rm.levels)])
+    return arrays, attrs

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from dataclasses import dataclass
 from functools import cache
 
@@ -22,7 +21,6 @@ import numpy as np
 
 # robosuite warns at import about optional packages and a missing private macro file
 logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
-os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 TASKS = {"lift": "Lift", "can": "PickPlaceCan", "square": "NutAssemblySquare"}
 DATASET_TYPES = ("mh", "ph")  # Robomimic's multi-human and proficient-human datasets

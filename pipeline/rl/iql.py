@@ -77,6 +77,13 @@ def offline_data(arrays: dict[str, np.ndarray], rewards: np.ndarray, device: str
     )
 
 
+def actor_rate_factor(cfg: IQLConfig, step: int) -> float:
+    """IQL's cosine decay of the actor's learning rate from 1 to 0 over ``cfg.steps``."""
+    if cfg.actor_schedule == "constant":
+        return 1.0
+    return 0.5 * (1 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))
+
+
 class BatchedIQL(nn.Module):
     """Actor, twin critics, target critics and value for ``len(seeds)`` independent seeds."""
 
@@ -97,8 +104,7 @@ class BatchedIQL(nn.Module):
         self.actor_opt = torch.optim.Adam([*self.actor.parameters(), self.log_std], lr=cfg.learning_rate)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.learning_rate)
         self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.learning_rate)
-        decay = (lambda step: 0.5 * (1 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))) if cfg.actor_schedule == "cosine" else (lambda step: 1.0)
-        self.actor_sched = torch.optim.lr_scheduler.LambdaLR(self.actor_opt, decay)
+        self.actor_sched = torch.optim.lr_scheduler.LambdaLR(self.actor_opt, lambda step: actor_rate_factor(cfg, step))
 
     @property
     def num_seeds(self) -> int:
@@ -229,17 +235,18 @@ def resolve_rewards(spec: str, arrays: dict[str, np.ndarray], seeds: Sequence[in
 
 
 def _stored_rewards(path: str, n: int, seeds: Sequence[int]) -> tuple[np.ndarray, dict]:
-    from pipeline.artifacts import SCHEMAS, ArtifactError, read_store
+    """The reward stage's ``normalised`` rewards ``(S, N)``, rows picked by its ``seeds`` array."""
+    from pipeline.artifacts import ArtifactError, read_store
 
-    if "rewards" not in SCHEMAS:
-        raise ArtifactError(f"--rewards {path}: this checkout has no 'rewards' artifact schema (reward stage missing)")
     store = read_store(path, "rewards")
-    rewards = store["rewards"]
-    if rewards.ndim != 2 or rewards.shape[1] != n:
-        raise ArtifactError(f"{path}: rewards have shape {rewards.shape}, the target store has {n} transitions")
-    stored_seeds = [int(x) for x in store.attrs.get("seeds", range(rewards.shape[0]))]
+    rewards = store["normalised"]
+    if rewards.shape[1] != n:
+        raise ArtifactError(f"{path}: rewards cover {rewards.shape[1]} transitions, the target store has {n}")
+    stored_seeds = [int(x) for x in store["seeds"]]
     missing = [x for x in seeds if x not in stored_seeds]
     if missing:
         raise ArtifactError(f"{path}: no reward model for seeds {missing} (store has seeds {stored_seeds})")
     rows = [stored_seeds.index(x) for x in seeds]
-    return rewards[rows].astype(np.float32), {"rewards": str(path), "reward_params": store.attrs.get("params")}
+    meta = {"rewards": str(path), "reward_model": store.attrs.get("model"), "labels": store.attrs.get("labels"),
+            "reward_scale": [float(store["scale"][r]) for r in rows]}
+    return rewards[rows].astype(np.float32), meta

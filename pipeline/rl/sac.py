@@ -29,6 +29,16 @@ def mlp(in_dim: int, out_dim: int, hidden_dim: int, depth: int, activation: type
     return nn.Sequential(*layers)
 
 
+def adam(params, lr: float) -> torch.optim.Adam:
+    """Fused Adam (one kernel for all parameters: ~4x less optimizer time on small nets); plain
+    Adam on torch builds without the fused CPU kernel (< 2.4)."""
+    params = list(params)
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr)
+
+
 def _orthogonal_init(module: nn.Module) -> None:
     """BPref's weight init: orthogonal weights, zero biases."""
     if isinstance(module, nn.Linear):
@@ -93,9 +103,9 @@ class SAC:
         self.obs_dim, self.action_dim = obs_dim, action_dim
         self.target_entropy = -float(action_dim)
         self.actor = Actor(obs_dim, action_dim, cfg).to(self.device)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr, fused=True)
+        self.actor_opt = adam(self.actor.parameters(), cfg.actor_lr)
         self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=self.device, requires_grad=True)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, fused=True)
+        self.alpha_opt = adam([self.log_alpha], cfg.alpha_lr)
         self.reset_critic()
         self.num_updates = 0
 
@@ -105,7 +115,7 @@ class SAC:
         self.critic_target = TwinCritic(self.obs_dim, self.action_dim, self.cfg).to(self.device)
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.requires_grad_(False)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=self.cfg.critic_lr, fused=True)
+        self.critic_opt = adam(self.critic.parameters(), self.cfg.critic_lr)
 
     @property
     def alpha(self) -> torch.Tensor:
