@@ -160,7 +160,7 @@ stages:
     matrix:
       target: ${targets}
     cmd: >-
-      pearl policy --target data/target/${item.target}.zarr --rewards constant --seeds 0-2
+      pearl policy --target data/target/${item.target}.zarr --rewards constant --num-seeds ${control.seeds}
       --out data/policies/control-${item.target} --curves reports/curves/control-${item.target}.tsv
       && pearl evaluate --policy data/policies/control-${item.target} --out reports/eval/control-${item.target}.json
       --video reports/videos/control-${item.target}.gif
@@ -173,6 +173,7 @@ stages:
     params:
       - seed
       - device
+      - control
       - iql
       - eval
       - video

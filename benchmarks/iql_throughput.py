@@ -50,6 +50,14 @@ def synthetic_data(seeds: int, n: int, device: str) -> OfflineData:
     return OfflineData(rand(n, 39), rand(n, 4) * 2 - 1, rand(n, 39), torch.ones(n, device=device), rand(seeds, n))
 
 
+def flops_per_seed_step(batch: int = 256, hidden: int = 256, obs: int = 39, act: int = 4) -> float:
+    """Matmul FLOPs of one IQL update per seed (backward = 2x forward): target twin Q, value
+    fwd+bwd, value fwd, actor fwd+bwd, value on s', twin critic fwd+bwd."""
+    mlp = lambda d_in, d_out: 2 * (d_in * hidden + hidden * hidden + hidden * d_out)  # noqa: E731
+    per_sample = 2 * mlp(obs + act, 1) + 3 * mlp(obs, 1) + mlp(obs, 1) + 3 * mlp(obs, act) + mlp(obs, 1) + 3 * 2 * mlp(obs + act, 1)
+    return per_sample * batch
+
+
 def iql_rate(seeds: int, steps: int, device: str) -> float:
     """Gradient steps/s (each step updates every seed) after a short warm-up."""
     cfg = IQLConfig(steps=steps + 5)
@@ -90,10 +98,14 @@ def main(seeds: int = 5, steps: int = 100, threads: int = 1, stage_steps: int = 
         torch.set_num_threads(threads)
     lone = iql_rate(1, steps, device)
     batched = iql_rate(seeds, steps, device)
+    matmul = matmul_gflops(device)
+    model_gflops = batched * seeds * flops_per_seed_step() / 1e9
     result = {
         "device": device if device == "cpu" else torch.cuda.get_device_name(),
         "torch_threads": torch.get_num_threads(),
-        "matmul_1024_gflops": matmul_gflops(device),
+        "matmul_1024_gflops": matmul,
+        "iql_gflops_batched": model_gflops,
+        "iql_fraction_of_matmul": model_gflops / matmul,
         "batch_size": 256,
         "hidden": [256, 256],
         "steps_per_s_1_seed": lone,

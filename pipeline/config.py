@@ -382,6 +382,12 @@ class LabelsConfig(Section):
         return self.num_labels_by_target.get(target, self.num_labels)
 
 
+class ControlConfig(Section):
+    """The label-free control run of every target: IQL on a constant (zero) reward."""
+
+    seeds: int = Field(2, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
+
+
 class RunConfig(Section):
     """One row cell of the results table: a pair, a label set, a reward model and a policy learner."""
 
@@ -390,7 +396,7 @@ class RunConfig(Section):
     labels: str = Field(description="label method (one of `labels.methods`)")
     reward: Literal["pt", "rpt", "pt_semi"] = Field(description="reward model trained on the labels")
     policy: Literal["iql"] = "iql"
-    seeds: int = Field(3, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
+    seeds: int = Field(2, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
 
 
 class Config(Section):
@@ -413,6 +419,7 @@ class Config(Section):
     iql: IQLConfig = IQLConfig()
     eval: EvalConfig = EvalConfig()
     video: VideoConfig = VideoConfig()
+    control: ControlConfig = ControlConfig()
     runs: dict[str, RunConfig] = Field(default_factory=dict, description="named runs (a DVC foreach axis)")
 
     @field_validator("runs")

@@ -180,6 +180,9 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
   lambda_semi: 1.0
   unlabeled_batch: 256
 
+control:                # control@<target>: IQL on a constant reward, the no-preference baseline
+  seeds: 5
+
 # Runs: the eight Meta-World pairs of Table 1 (Robomimic pairs and IPL join with issues 7 and 8).
 runs:
   button-press-window-open-scripted-pt: {source: button-press, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 5}

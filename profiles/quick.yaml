@@ -121,11 +121,11 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   dropout: 0.0          # actor dropout (Robomimic: 0.1)
   tau: 0.005            # target-critic Polyak rate
   # measured on the quick scripted window-open store (13/25 episodes succeed), seed 0, 20 eval episodes:
-  # ground truth 0.50-0.55 after an 8k-step run (IQL ~ behaviour cloning: Q not yet propagated), 0.90
-  # after a 20k-step run (0.9 on the curve from 10k); constant-reward control 0.35 (8k), 0.40 (20k).
-  steps: 10000          # gradient steps (PT's code: 1e6)
+  # ground truth 0.53 (8k-step run, 2 seeds), 0.65 (10k), 0.90 (20k); the constant-reward control 0.35
+  # (8k, 2 seeds), 0.40 (20k). Below ~10k steps IQL is behaviour cloning (advantage weights ~1).
+  steps: 6000           # gradient steps (PT's code: 1e6); the quick budget that fits 45 min on 2 cores
   batch_size: 256
-  eval_interval: 2500   # learning-curve point every N steps
+  eval_interval: 2000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
   threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
 
@@ -179,10 +179,13 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
   lambda_semi: 1.0
   unlabeled_batch: 256
 
+control:                # control@<target>: IQL on a constant reward, the no-preference baseline
+  seeds: 2
+
 # Runs: one cell of the results table each (reward@, policy@, evaluate@<run> stages). The
 # label-free control (IQL on a constant reward) runs once per target as control@<target>.
 runs:
-  faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 3}
-  faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 3}
-  faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 3}
-  faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 3}
+  faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 2}
+  faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 2}
+  faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 2}
+  faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 2}

@@ -25,10 +25,20 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def default_seeds(rewards: str) -> list[int]:
+    """A run's policy seeds are its reward models' seeds: read them from the rewards store."""
+    if rewards in ("ground-truth", "constant"):
+        return [0]
+    from pipeline.artifacts import read_store
+
+    return [int(s) for s in read_store(rewards, "rewards")["seeds"]]
+
+
 def policy(
     target: Path = typer.Option(..., "--target", help="target store, e.g. data/target/window-open.zarr"),
     rewards: str = typer.Option(..., "--rewards", help="rewards store data/rewards/<run>/rewards.zarr | ground-truth | constant (label-free control)"),
-    seeds: str = typer.Option("0", "--seeds", help="seeds trained together, e.g. 0,1,2,3,4 or 0-4"),
+    seeds: str = typer.Option(None, "--seeds", help="seeds trained together, e.g. 0,1,2,3,4 or 0-4 (default: the rewards store's seeds, else 0)"),
+    num_seeds: int = typer.Option(None, "--num-seeds", min=1, max=64, help="instead of --seeds: seeds seed..seed+N-1 (params: seed)"),
     out: Path = typer.Option(..., "--out", help="output directory (policy.pt, train.json); its name is the run's name"),
     curves: Path = typer.Option(None, "--curves", help="learning-curve TSV for dvc plots (default reports/curves/<run>.tsv; JSON beside)"),
     params: Path = PARAMS_OPTION,
@@ -42,7 +52,11 @@ def policy(
         from pipeline.evaluate import evaluate_policies, make_pool, torch_policy, write_curve
         from pipeline.rl.iql import BatchedIQL, checkpoint, offline_data, resolve_rewards, train_iql
 
-        cfg, seed_list = config(params), parse_seeds(seeds)
+        cfg = config(params)
+        if num_seeds:
+            seed_list = [cfg.seed + i for i in range(num_seeds)]
+        else:
+            seed_list = parse_seeds(seeds) if seeds else default_seeds(rewards)
         if cfg.iql.threads:
             torch.set_num_threads(cfg.iql.threads)
         device = resolve_device(cfg.device)

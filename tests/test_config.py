@@ -89,4 +89,5 @@ def test_paper_profile_validates_and_matches_structure(repo_root):
     assert set(paper.sources) == {"button-press", "faucet-close"}
     quick = yaml.safe_load((repo_root / "profiles" / "quick.yaml").read_text())
     paper_raw = yaml.safe_load((repo_root / "profiles" / "paper.yaml").read_text())
+    quick.pop("runs"), paper_raw.pop("runs")  # the profiles list different runs, by design
     assert _keys(quick) == _keys(paper_raw), "profiles must set the same keys"
