@@ -188,6 +188,40 @@ stages:
           x: step
           y: success_mean
 
+  ipl:                  # ipl@<run>: IPL straight from the label set (no reward model), then its evaluation
+    foreach: ${ipl_runs}
+    do:
+      cmd: >-
+        pearl ipl --labels data/labels/${item.source}-${item.target}-${item.labels}.zarr
+        --target data/target/${item.target}.zarr --num-seeds ${item.seeds}
+        --out data/policies/${key} --curves reports/curves/${key}.tsv
+        && pearl evaluate --policy data/policies/${key} --out reports/eval/${key}.json --video reports/videos/${key}.gif
+      deps:
+        - data/labels/${item.source}-${item.target}-${item.labels}.zarr
+        - data/target/${item.target}.zarr
+        - pipeline/rl/ipl.py
+        - pipeline/rl/iql.py
+        - pipeline/rl/nets.py
+        - pipeline/evaluate.py
+        - pipeline/video.py
+        - pipeline/artifacts.py
+      params:
+        - seed
+        - device
+        - ipl
+        - eval
+        - video
+      outs:
+        - data/policies/${key}
+      metrics:
+        - reports/eval/${key}.json:
+            cache: false
+      plots:
+        - reports/curves/${key}.tsv:
+            cache: false
+            x: step
+            y: success_mean
+
   report:               # reports/results.md: Table 1 layout, ours beside the paper's
     cmd: pearl report --out reports/results.md
     deps:
@@ -197,6 +231,7 @@ stages:
       - pipeline/report.py
     params:
       - runs
+      - ipl_runs
       - eval.episodes
     outs:
       - reports/results.md:

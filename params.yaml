@@ -84,7 +84,9 @@ cpa:                    # Cross-task Preference Alignment; also the pair samplin
   clusters: 2           # K-means over the target's candidate segments (paper: 2)
   batch_size: 4         # N target segments per GW problem, N/clusters per cluster (paper: 4)
   kmeans_restarts: 10
-  normalise: standard   # z-score every obs/action channel with the task's own segment statistics
+  normalise: none       # raw (obs, action) Euclidean distances, as the paper's Algorithm 1; measured on the 8 Meta-World
+                        # pairs (scripted targets): none 64.5% mean CPA acc vs standard (per-channel z-score) 52.1%
+                        # (z-scoring inflates near-constant channels, so the experts stop being the tight source pair)
   cost: euclidean       # euclidean | cosine, between flattened (obs, action) segments
   epsilon: 0.05         # entropic GW regularisation; C_s and C_t are divided by their max first
   max_iter: 200         # outer GW iterations
@@ -128,6 +130,28 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   eval_interval: 2000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
   threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
+
+ipl:                    # ipl@<run>: Inverse Preference Learning, IQL variant (no reward model); all seeds batched
+  # defaults: the IPL repo's configs/metaworld/ipl_iql.yaml (github.com/jhejna/inverse-preference-learning)
+  hidden: [256, 256]    # IPL: [256, 256, 256]; quick: IQL's quick nets (a 3-layer step costs 2.2x on 2 CPU cores)
+  learning_rate: 3.0e-4 # Adam, all networks (IPL optim_kwargs.lr)
+  actor_schedule: constant  # IPL: schedule null
+  discount: 0.99
+  expectile: 0.75       # IPL expectile
+  temperature: 3.0      # 1 / beta, IPL beta 0.3333
+  max_weight: 100.0     # IPL clip_score
+  dropout: 0.0
+  tau: 0.005            # IPL tau (Polyak rate of the target critics)
+  chi2_coeff: 3.0       # IPL chi2_coeff: weight of mean(r^2), r = Q(s,a) - gamma V(s')
+  chi2_replay_weight: 0.5   # IPL: offline vs segment transitions in the chi^2 term
+  value_replay_weight: 0.5  # IPL: ... in the value's expectile loss
+  policy_replay_weight: 0.5 # IPL: ... in the actor's AWR loss
+  steps: 6000           # IPL: 200000; quick: IQL's quick budget
+  batch_size: 256       # offline transitions per step (IPL replay batch_size)
+  feedback_batch_size: 16   # label pairs per step (IPL feedback batch_size)
+  segment_subsample: 16     # random crop of each labelled segment (IPL subsample_size; segments of 25 there)
+  eval_interval: 2000   # learning-curve point every N steps (IPL eval_freq: 2500)
+  threads: 1            # torch CPU threads (0 = all)
 
 eval:                   # evaluate@<run>: deterministic policy on seeded envs, success = flag at any step
   episodes: 50          # final evaluation, per seed
@@ -189,3 +213,7 @@ runs:
   faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 2}
   faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 2}
   faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 2}
+
+# IPL runs (ipl@<run>): IPL learns from the labels directly. Off in the quick profile: IPL costs
+# ~2x an IQL step here; the paper profile lists IPL and IPL+CPA for every pair.
+ipl_runs: {}

@@ -248,9 +248,18 @@ class SemiConfig(Section):
     unlabeled_batch: int = Field(256, ge=1, le=65536, description="unlabelled pairs drawn per step")
 
 
+class IQLSuiteOverride(Section):
+    """IQL settings that differ for one benchmark suite (paper Table 4: Robomimic uses beta 0.5 and
+    actor dropout 0.1); a key left null keeps the shared value."""
+
+    temperature: float | None = Field(None, ge=0.0, le=1000.0, description="beta of the advantage weights")
+    dropout: float | None = Field(None, ge=0.0, lt=1.0, description="actor dropout")
+
+
 class IQLConfig(Section):
     """Implicit Q-learning (Kostrikov et al. 2022) with the paper's Table 4 settings; every seed of
-    a run trains in one batched model (pipeline/rl/iql.py)."""
+    a run trains in one batched model (pipeline/rl/iql.py). The shared values are Meta-World's;
+    ``robomimic`` overrides some of them when the target is a Robomimic task (:meth:`for_task`)."""
 
     hidden: tuple[int, ...] = Field((256, 256), min_length=1, description="actor, critic and value MLP widths")
     learning_rate: float = Field(3e-4, gt=0.0, le=1.0, description="Adam, all three networks")
@@ -266,6 +275,47 @@ class IQLConfig(Section):
     eval_interval: int = Field(1000, ge=1, le=100_000_000, description="steps between learning-curve evaluations")
     normalise_ground_truth: bool = Field(True, description="scale true rewards by episode_length / (max return - min return), as IQL")
     threads: int = Field(1, ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
+    robomimic: IQLSuiteOverride = Field(
+        IQLSuiteOverride(temperature=0.5, dropout=0.1), description="applied for Robomimic targets (paper: 0.5, 0.1)")
+
+    def for_task(self, task: str) -> "IQLConfig":
+        """The settings IQL uses on ``task``: the shared ones, with the suite's overrides applied."""
+        from pipeline.envs.robomimic import is_robomimic_task
+
+        if not is_robomimic_task(task):
+            return self
+        changes = {k: v for k, v in self.robomimic.model_dump().items() if v is not None}
+        return self.model_copy(update=changes)
+
+
+class IPLConfig(Section):
+    """Inverse Preference Learning (Hejna and Sadigh 2023), IQL variant (pipeline/rl/ipl.py): no
+    reward model; r = Q(s, a) - gamma V(s') is fit to the label pairs (Bradley-Terry) with a
+    chi-squared penalty on r. Defaults: the IPL repo's configs/metaworld/ipl_iql.yaml."""
+
+    hidden: tuple[int, ...] = Field((256, 256, 256), min_length=1, description="actor, critic and value MLP widths")
+    learning_rate: float = Field(3e-4, gt=0.0, le=1.0, description="Adam, all three networks")
+    actor_schedule: Literal["cosine", "constant"] = Field("constant", description="IPL keeps the actor's rate constant")
+    discount: float = Field(0.99, ge=0.0, le=1.0)
+    expectile: float = Field(0.75, gt=0.0, lt=1.0, description="tau of the value's expectile regression")
+    temperature: float = Field(3.0, ge=0.0, le=1000.0, description="1 / beta of the advantage weights (IPL: beta 0.3333)")
+    max_weight: float = Field(100.0, gt=0.0, le=1e6, description="exp-advantage weights are clipped here (IPL clip_score)")
+    dropout: float = Field(0.0, ge=0.0, lt=1.0, description="actor dropout")
+    tau: float = Field(0.005, gt=0.0, le=1.0, description="Polyak rate of the target critics")
+    chi2_coeff: float = Field(3.0, ge=0.0, le=1e6, description="weight of the chi-squared penalty mean(r^2)")
+    chi2_replay_weight: float = Field(0.5, ge=0.0, le=1.0, description="share of the chi-squared term on offline (vs segment) transitions")
+    value_replay_weight: float = Field(0.5, ge=0.0, le=1.0, description="share of the value loss on offline transitions")
+    policy_replay_weight: float = Field(0.5, ge=0.0, le=1.0, description="share of the actor loss on offline transitions")
+    steps: int = Field(200_000, ge=1, le=100_000_000, description="gradient steps")
+    batch_size: int = Field(256, ge=1, le=65536, description="offline transitions per seed per step")
+    feedback_batch_size: int = Field(16, ge=1, le=65536, description="label pairs per seed per step")
+    segment_subsample: int = Field(16, ge=2, le=1000, description="random crop of each segment (steps; capped at the segment length)")
+    eval_interval: int = Field(2500, ge=1, le=100_000_000, description="steps between learning-curve evaluations")
+    threads: int = Field(1, ge=0, le=256, description="torch CPU threads; 0 = torch's default")
+
+    def iql_view(self) -> IQLConfig:
+        """The IQL settings of the same networks: what the checkpoint records, so `load_policy` rebuilds it."""
+        return IQLConfig(**{k: getattr(self, k) for k in IQLConfig.model_fields if k in type(self).model_fields})
 
 
 class EvalConfig(Section):
@@ -394,9 +444,15 @@ class RunConfig(Section):
     source: str = Field(description="source task (one of `sources`)")
     target: str = Field(description="target task (one of `targets`)")
     labels: str = Field(description="label method (one of `labels.methods`)")
-    reward: Literal["pt", "rpt", "pt_semi"] = Field(description="reward model trained on the labels")
-    policy: Literal["iql"] = "iql"
+    reward: Literal["pt", "rpt", "pt_semi", "none"] = Field(description="reward model trained on the labels (none: IPL's implicit reward)")
+    policy: Literal["iql", "ipl"] = Field("iql", description="iql on the reward model's rewards | ipl straight from the labels")
     seeds: int = Field(2, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
+
+    @model_validator(mode="after")
+    def _ipl_has_no_reward_model(self) -> "RunConfig":
+        if (self.policy == "ipl") != (self.reward == "none"):
+            raise ValueError(f"policy={self.policy!r} with reward={self.reward!r}: IPL runs take reward 'none', IQL runs a reward model")
+        return self
 
 
 class Config(Section):
@@ -417,12 +473,14 @@ class Config(Section):
     rpt: RPTConfig = RPTConfig()
     pt_semi: SemiConfig = SemiConfig()
     iql: IQLConfig = IQLConfig()
+    ipl: IPLConfig = IPLConfig()
     eval: EvalConfig = EvalConfig()
     video: VideoConfig = VideoConfig()
     control: ControlConfig = ControlConfig()
-    runs: dict[str, RunConfig] = Field(default_factory=dict, description="named runs (a DVC foreach axis)")
+    runs: dict[str, RunConfig] = Field(default_factory=dict, description="IQL runs on a reward model (a DVC foreach axis)")
+    ipl_runs: dict[str, RunConfig] = Field(default_factory=dict, description="IPL runs, straight from the labels (a DVC foreach axis)")
 
-    @field_validator("runs")
+    @field_validator("runs", "ipl_runs")
     @classmethod
     def _run_names(cls, runs: dict[str, RunConfig]) -> dict[str, RunConfig]:
         bad = [name for name in runs if not re.fullmatch(r"[a-z0-9][a-z0-9_.-]*", name)]
@@ -432,7 +490,14 @@ class Config(Section):
 
     @model_validator(mode="after")
     def _runs_refer_to_known_things(self) -> "Config":
-        for name, run in self.runs.items():
+        for group, runs, policy in (("runs", self.runs, "iql"), ("ipl_runs", self.ipl_runs, "ipl")):
+            for name, run in runs.items():
+                if run.policy != policy:
+                    raise ValueError(f"{group}.{name}.policy = {run.policy!r}: {group} holds {policy} runs only")
+            clash = set(self.runs) & set(self.ipl_runs)
+            if clash:
+                raise ValueError(f"run names used in both runs and ipl_runs: {sorted(clash)}")
+        for name, run in {**self.runs, **self.ipl_runs}.items():
             for key, value, allowed in (
                 ("source", run.source, self.sources),
                 ("target", run.target, self.targets),

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from pipeline.config import EvalConfig
 from pipeline.envs.metaworld import MetaWorldEnv
+from pipeline.envs.robomimic import RobomimicEnv, is_robomimic_task
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]  # observations (S, M, d) -> actions (S, M, a)
 
@@ -46,16 +47,27 @@ class EvalResult:
         }
 
 
+def make_env(task: str, seed: int, max_steps: int) -> MetaWorldEnv | RobomimicEnv:
+    """A Meta-World or a Robomimic (robosuite) env: both offer reset, step, obs_dim, action_dim, close."""
+    if is_robomimic_task(task):
+        return RobomimicEnv(task, seed=seed, max_steps=max_steps)
+    return MetaWorldEnv(task, seed=seed, max_steps=max_steps)
+
+
 class EnvPool:
     """``size`` environments of one task, built once (0.5 s each) and reused across evaluations."""
 
     def __init__(self, task: str, size: int, episode_length: int):
         self.task, self.episode_length = task, episode_length
-        self.envs = [MetaWorldEnv(task, seed=i, max_steps=episode_length) for i in range(size)]
+        self.envs = [make_env(task, i, episode_length) for i in range(size)]
 
     def start(self, slot: int, env_seed: int) -> np.ndarray:
         env = self.envs[slot]
-        env.env.seed(env_seed)  # reseeding equals a fresh env of that seed (checked in tests)
+        # after reseeding, the episode depends on env_seed only, not on the slot or its history (tests)
+        if isinstance(env, RobomimicEnv):
+            env.reseed(env_seed)
+        else:
+            env.env.seed(env_seed)
         return env.reset()
 
     def close(self) -> None:

@@ -98,10 +98,11 @@ def control_run_name(target: str) -> str:
 def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, float], list[str]]:
     """Read every run's evaluation and every CPA label set's accuracy; list what is missing."""
     results, missing = [], []
-    named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in cfg.runs.items()]
-    targets_in_runs = sorted({run.target for run in cfg.runs.values()})
+    all_runs = {**cfg.runs, **cfg.ipl_runs}
+    named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in all_runs.items()]
+    targets_in_runs = sorted({run.target for run in all_runs.values()})
     for target in targets_in_runs:
-        for source in sorted({r.source for r in cfg.runs.values() if r.target == target}):
+        for source in sorted({r.source for r in all_runs.values() if r.target == target}):
             named.append((control_run_name(target), f"{source}->{target}", CONTROL_COLUMN))
     for name, pair, column in named:
         metrics = read_json(reports / "eval" / f"{name}.json")
@@ -110,7 +111,7 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
             continue
         results.append(RunResult(pair=pair, column=column, success=[float(s) for s in metrics["success"]]))
     accuracy = {}
-    for run in cfg.runs.values():
+    for run in all_runs.values():
         if run.labels == "cpa":
             label_metrics = read_json(reports / "labels" / f"{run.source}-{run.target}-cpa.json")
             if label_metrics is not None:
@@ -140,7 +141,7 @@ def plot_curves(cfg, reports: Path, out: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(cfg.runs) + [control_run_name(t) for t in sorted({r.target for r in cfg.runs.values()})]
+    names = list(cfg.runs) + list(cfg.ipl_runs) + [control_run_name(t) for t in sorted(set(cfg.targets))]
     curves = {n: read_json(reports / "curves" / f"{n}.json") for n in names}
     curves = {n: c for n, c in curves.items() if c}
     if not curves:

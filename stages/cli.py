@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from stages.evaluate import evaluate
+from stages.ipl import ipl
 from stages.labels import labels
 from stages.policy import policy
 from stages.profile import profile
@@ -25,6 +26,7 @@ app.command()(labels)
 app.command()(profile)
 app.command()(reward)
 app.command()(policy)
+app.command()(ipl)
 app.command()(evaluate)
 app.command()(report)
 

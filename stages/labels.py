@@ -9,6 +9,7 @@ import typer
 
 from pipeline.artifacts import read_store, write_store
 from pipeline.envs.metaworld import check_task
+from pipeline.envs.robomimic import is_robomimic_task
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
 METHODS = ("scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed")
@@ -31,13 +32,18 @@ def labels(
 
     with friendly_errors():
         cfg = config(params)
-        check_task(source), check_task(target)
+        check_any_task(source), check_any_task(target)
         if method not in METHODS:
             raise typer.BadParameter(f"unknown method {method!r}; known: {', '.join(METHODS)}")
         name = f"{source}-{target}-{method}"
         src = read_store(source_store or Path(f"data/source/{source}.zarr"), "source")
         tgt = read_store(target_store or Path(f"data/target/{target}.zarr"), "target")
         _check_tasks(src.attrs["task"], source, tgt.attrs["task"], target)
+        reason = not_applicable(method, source, target, src.attrs, tgt.attrs)
+        if reason is not None:  # a documented skip, so a DVC matrix over both suites still runs
+            _write_not_applicable(out or Path(f"data/labels/{name}.zarr"), metrics or Path(f"reports/labels/{name}.json"),
+                                  method, source, target, reason, cfg)
+            return
         try:
             label_set, clusters = build_labels(method, src, tgt, cfg)
         except LabelingError as err:
@@ -55,6 +61,44 @@ def labels(
         accuracy = "n/a" if report["accuracy"] is None else f"{report['accuracy']:.3f}"
         typer.echo(f"wrote {path}: {report['num_labels']} labels, accuracy {accuracy}, "
                    f"solver failures {report['solver_failures']}")
+
+
+def check_any_task(task: str) -> str:
+    """A Meta-World v3 task or a Robomimic one (``square-mh``, ``can-mh``, ``lift-mh``, ...)."""
+    return task if is_robomimic_task(task) else check_task(task)
+
+
+def not_applicable(method: str, source: str, target: str, source_attrs: dict, target_attrs: dict) -> str | None:
+    """Why ``method`` is undefined for this pair (the paper's "N/A"), or None.
+
+    Pairs across suites (Meta-World <-> Robomimic) share no action space, so no method applies;
+    PT+Sim also needs equal observation sizes (Square 53 -> Lift 49 dims is N/A, as in the paper).
+    """
+    from pipeline.labels.similarity import not_applicable_reason
+
+    if is_robomimic_task(source) != is_robomimic_task(target):
+        return f"{source} and {target} are from different suites (Meta-World vs Robomimic): no shared action space"
+    if method == "similarity":
+        return not_applicable_reason(source_attrs, target_attrs)
+    return None
+
+
+def _write_not_applicable(out: Path, metrics: Path, method: str, source: str, target: str, reason: str, cfg) -> None:
+    """An empty label set marked ``applicable: false`` and its metrics, so the stage's outputs exist."""
+    import numpy as np
+
+    from pipeline.labels.methods import label_params
+
+    empty = {name: np.zeros(0, dtype) for name, dtype in
+             (("first", np.int64), ("second", np.int64), ("label", np.float32), ("raw_score", np.float64), ("oracle_label", np.float32))}
+    report = {"pair": f"{source}->{target}", "method": method, "applicable": False, "reason": reason,
+              "num_labels": 0, "accuracy": None}
+    attrs = {"method": method, "source_task": source, "target_task": target, "applicable": False, "reason": reason,
+             "metrics": report, "params": label_params(method, cfg)}
+    path = write_store(out, "labels", empty, attrs)
+    metrics.parent.mkdir(parents=True, exist_ok=True)
+    metrics.write_text(json.dumps(report, indent=2) + "\n")
+    typer.echo(f"wrote {path}: not applicable ({reason})")
 
 
 def _check_tasks(source_in_store: str, source: str, target_in_store: str, target: str) -> None:

@@ -63,7 +63,7 @@ def policy(
         store = read_store(target, "target")
         reward_matrix, reward_meta = resolve_rewards(rewards, store.arrays, seed_list, cfg.iql)
         data = offline_data(store.arrays, reward_matrix, device)
-        model = BatchedIQL(cfg.iql, seed_list, store.attrs["obs_dim"], store.attrs["action_dim"], device)
+        model = BatchedIQL(cfg.iql.for_task(store.attrs["task"]), seed_list, store.attrs["obs_dim"], store.attrs["action_dim"], device)
         task, n = store.attrs["task"], len(seed_list)
         pool = make_pool(task, cfg.eval, n * cfg.eval.curve_episodes)
 

@@ -89,5 +89,7 @@ def test_paper_profile_validates_and_matches_structure(repo_root):
     assert set(paper.sources) == {"button-press", "faucet-close"}
     quick = yaml.safe_load((repo_root / "profiles" / "quick.yaml").read_text())
     paper_raw = yaml.safe_load((repo_root / "profiles" / "paper.yaml").read_text())
-    quick.pop("runs"), paper_raw.pop("runs")  # the profiles list different runs, by design
-    assert _keys(quick) == _keys(paper_raw), "profiles must set the same keys"
+    # maps keyed by run or task names differ between the profiles by design
+    free_form = ("runs", "ipl_runs", "target.pebble.budgets", "labels.num_labels_by_target", "robomimic.hdf5_paths")
+    structure = [{k for k in _keys(d) if not any(k == f or k.startswith(f + ".") for f in free_form)} for d in (quick, paper_raw)]
+    assert structure[0] == structure[1], f"profiles must set the same keys: {structure[0] ^ structure[1]}"

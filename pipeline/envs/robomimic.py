@@ -154,6 +154,12 @@ class RobomimicEnv:
         self._t = 0
         self.raw: dict = {}
 
+    def reseed(self, seed: int) -> None:
+        """Make the next reset equal a fresh env of ``seed``. robosuite draws every placement and
+        robot-init sample from the one generator ``env.rng`` (the samplers hold a reference to it),
+        so its state is replaced in place."""
+        self.env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+
     def reset(self) -> np.ndarray:
         self.env.reset()
         # the relative object features read a cache the first pass has not filled yet: refresh

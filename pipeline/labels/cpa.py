@@ -3,9 +3,13 @@
 Target pairs (shared by every label method, so all label sets of a pair are comparable):
 
 1. every candidate segment of the target store becomes a feature vector: its (obs, action) steps
-   flattened to ``H * (d + a)`` numbers, each obs/action channel z-scored with the statistics of
-   all the task's segments (``normalise: standard``; near-constant channels, e.g. the zeroed goal,
-   keep scale 1);
+   flattened to ``H * (d + a)`` numbers, raw by default (``normalise: none``, the paper's
+   Algorithm 1: C = |x_i - x_j|_2 on the trajectories themselves); ``normalise: standard``
+   z-scores each obs/action channel with the task's own segment statistics. Measured on the 8
+   Meta-World pairs: z-scoring blows near-constant channels (object pose while the arm flails) up to
+   unit variance, so the two source experts stop being the tight pair (faucet-close expert-expert
+   37.6 vs random-random 35.3; raw: 6.4 vs 12.1) and GW's orientation becomes arbitrary: mean CPA
+   accuracy 52% standard vs 65% raw;
 2. K-means (k = ``clusters``) groups the target segments;
 3. each step draws ``N / k`` segments from every cluster (no repeats inside a step), shuffles
    them, and labels every pair j < j' of the batch; steps repeat until ``num_labels`` pairs.
@@ -85,7 +89,11 @@ def check_compatible(source: Store, target: Store) -> None:
 
 
 def segment_features(segments: Segments, normalise: str) -> np.ndarray:
-    """Flattened (obs, action) features ``(K, H * (d + a))``, per-channel z-scored if asked."""
+    """Flattened (obs, action) features ``(K, H * (d + a))``, per-channel z-scored if asked.
+
+    ``none`` keeps the raw scales the paper's Euclidean cost sees; ``standard`` is kept as an option
+    only (it equalises channels that carry no quality signal, see the module docstring).
+    """
     steps = np.concatenate([segments.observations, segments.actions], axis=2).astype(np.float64)
     if normalise == "standard":
         flat = steps.reshape(-1, steps.shape[2])

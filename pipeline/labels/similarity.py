@@ -8,6 +8,10 @@ label of the ordered source pair (x_i, x_i'), i != i', that minimises c(y_j, x_i
 
 with z_src(i', i) = 1 - z_src(i, i'); ties of the sum go to the lowest (i, i') in row-major order.
 Labels are already in {0, 0.5, 1}; the raw score is the same number. The pairs are CPA's pairs.
+
+Not applicable when the two tasks' observation (or action) sizes differ, e.g. Square (53 dims) ->
+Lift (49): segments of different sizes have no distance. The paper reports "N/A" there; the label
+stage writes an empty, marked label set (:class:`NotApplicableError`, :func:`not_applicable_reason`).
 """
 
 from __future__ import annotations
@@ -18,10 +22,23 @@ from pipeline.config import CPAConfig
 from pipeline.labels.cpa import CPAProblemSet, LabelSet, LabelingError, assemble, batches_needed, pairwise_cost
 
 
+class NotApplicableError(LabelingError):
+    """The method is undefined for this pair (not a failure): the stage records a documented skip."""
+
+
+def not_applicable_reason(source_attrs: dict, target_attrs: dict) -> str | None:
+    """Why PT+Sim cannot compare these stores' segments, or None when it can."""
+    for key in ("obs_dim", "action_dim"):
+        if int(source_attrs[key]) != int(target_attrs[key]):
+            return (f"similarity compares source and target segments directly, but {key} differs "
+                    f"(source {source_attrs[key]}, target {target_attrs[key]})")
+    return None
+
+
 def similarity_labels(problems: CPAProblemSet, num_labels: int, cfg: CPAConfig) -> LabelSet:
     """Labels of the first ``num_labels`` CPA pairs by nearest source pair (see module docstring)."""
     if problems.source_features.shape[1] != problems.target_features.shape[1]:
-        raise LabelingError(
+        raise NotApplicableError(
             f"similarity compares segments across tasks: feature sizes differ (source "
             f"{problems.source_features.shape[1]}, target {problems.target_features.shape[1]}); obs_dim must match")
     batches = problems.sampler.draw(batches_needed(num_labels, cfg.batch_size))

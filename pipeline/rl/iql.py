@@ -77,6 +77,11 @@ def offline_data(arrays: dict[str, np.ndarray], rewards: np.ndarray, device: str
     )
 
 
+def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
+    """Element-wise asymmetric squared loss of ``diff = target - V``: weight tau above, 1 - tau below."""
+    return torch.where(diff > 0, expectile, 1 - expectile) * diff.square()
+
+
 def actor_rate_factor(cfg: IQLConfig, step: int) -> float:
     """IQL's cosine decay of the actor's learning rate from 1 to 0 over ``cfg.steps``."""
     if cfg.actor_schedule == "constant":
@@ -120,18 +125,13 @@ class BatchedIQL(nn.Module):
         with torch.no_grad():
             target_q = self._min_target_q(obs, act)  # (S, B)
 
-        diff = target_q - self.value(obs).squeeze(-1)
-        weight = torch.where(diff > 0, cfg.expectile, 1 - cfg.expectile)
-        value_loss = (weight * diff.square()).mean(dim=1)
+        value_loss = expectile_loss(target_q - self.value(obs).squeeze(-1), cfg.expectile).mean(dim=1)
         self._step(self.value_opt, value_loss)
 
         with torch.no_grad():
             value = self.value(obs).squeeze(-1)
             adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
-        mean = torch.tanh(self.actor(obs, self._dropout))
-        std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
-        log_prob = torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
-        actor_loss = -(adv_weight * log_prob).mean(dim=1)
+        actor_loss = -(adv_weight * self.log_prob(obs, act)).mean(dim=1)
         self._step(self.actor_opt, actor_loss)
         self.actor_sched.step()
 
@@ -145,6 +145,12 @@ class BatchedIQL(nn.Module):
             for tgt, src in zip(self.target_critic.parameters(), self.critic.parameters()):
                 tgt.lerp_(src, cfg.tau)
         return {"value_loss": value_loss.detach(), "actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(), "adv_weight": adv_weight.mean(1)}
+
+    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """Training-mode (dropout on) log-likelihood ``(S, B)`` of dataset actions under the actor."""
+        mean = torch.tanh(self.actor(obs, self._dropout))
+        std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
+        return torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
 
     @staticmethod
     def _step(opt: torch.optim.Optimizer, per_seed_loss: torch.Tensor) -> None:

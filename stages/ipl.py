@@ -1,0 +1,68 @@
+"""ipl@<run>: Inverse Preference Learning on the target dataset and one label set (no reward model)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+
+from stages.common import PARAMS_OPTION, config, friendly_errors
+from stages.policy import parse_seeds
+
+
+def ipl(
+    labels: Path = typer.Option(..., "--labels", help="label store, e.g. data/labels/faucet-close-window-open-scripted.zarr"),
+    target: Path = typer.Option(..., "--target", help="target store whose segments the labels index, e.g. data/target/window-open.zarr"),
+    seeds: str = typer.Option(None, "--seeds", help="seeds trained together, e.g. 0,1 or 0-4 (default: params seed)"),
+    num_seeds: int = typer.Option(None, "--num-seeds", min=1, max=64, help="instead of --seeds: seeds seed..seed+N-1 (params: seed)"),
+    out: Path = typer.Option(..., "--out", help="output directory (policy.pt, train.json), as `pearl policy`; its name is the run's name"),
+    curves: Path = typer.Option(None, "--curves", help="learning-curve TSV (default reports/curves/<run>.tsv; JSON beside)"),
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Train IPL (IQL variant) for every seed at once with periodic evaluation (params: seed, device, ipl, eval)."""
+    with friendly_errors():
+        import numpy as np
+        import torch
+
+        from pipeline.artifacts import read_store
+        from pipeline.config import resolve_device, to_params
+        from pipeline.evaluate import evaluate_policies, make_pool, torch_policy, write_curve
+        from pipeline.reward.train import preference_data
+        from pipeline.rl.iql import checkpoint, offline_data
+        from pipeline.rl.ipl import BatchedIPL, PreferencePairs, train_ipl
+
+        cfg = config(params)
+        seed_list = [cfg.seed + i for i in range(num_seeds)] if num_seeds else parse_seeds(seeds) if seeds else [cfg.seed]
+        if cfg.ipl.threads:
+            torch.set_num_threads(cfg.ipl.threads)
+        device = resolve_device(cfg.device)
+        store, label_store = read_store(target, "target"), read_store(labels, "labels")
+        prefs = preference_data(label_store, store)
+        pairs = PreferencePairs.from_arrays(prefs.seg_obs, prefs.seg_act, prefs.first, prefs.second, prefs.label, device)
+        n_steps = len(store.arrays["actions"])
+        data = offline_data(store.arrays, np.zeros((len(seed_list), n_steps), np.float32), device)  # IPL needs no rewards
+        model = BatchedIPL(cfg.ipl, seed_list, store.attrs["obs_dim"], store.attrs["action_dim"], device)
+        task, n = store.attrs["task"], len(seed_list)
+        pool = make_pool(task, cfg.eval, n * cfg.eval.curve_episodes)
+
+        def evaluate(m: BatchedIPL):
+            return evaluate_policies(torch_policy(m.act, device), n, cfg.eval.curve_episodes, pool, cfg.eval.env_seed).success_rate
+
+        start = time.perf_counter()
+        curve = train_ipl(model, data, pairs, cfg.ipl.steps, cfg.ipl.eval_interval, evaluate)
+        elapsed = time.perf_counter() - start
+        pool.close()
+
+        meta = {"task": task, "target": str(target), "obs_dim": store.attrs["obs_dim"], "action_dim": store.attrs["action_dim"],
+                "rewards": "ipl (implicit)", "labels": str(labels), "label_method": label_store.attrs.get("method"),
+                "num_pairs": len(pairs), "params": {"seed": cfg.seed, "device": cfg.device, "ipl": to_params(cfg.ipl), "eval": to_params(cfg.eval)}}
+        out.mkdir(parents=True, exist_ok=True)
+        torch.save(checkpoint(model, meta), out / "policy.pt")
+        tsv, js = write_curve(curve, seed_list, curves or Path(f"reports/curves/{out.name}.tsv"))
+        summary = {"run": out.name, "seeds": seed_list, "steps": cfg.ipl.steps, "train_seconds": elapsed, "device": device,
+                   "final_curve_success": curve[-1]["success"] if curve else None, **meta}
+        (out / "train.json").write_text(json.dumps(summary, indent=2, default=str))
+        typer.echo(f"wrote {out / 'policy.pt'}, {tsv}, {js}: {n} seeds x {cfg.ipl.steps} steps in {elapsed:.0f} s; "
+                   f"last curve success {curve[-1]['success'] if curve else '-'}")
