@@ -114,7 +114,7 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
     for run in all_runs.values():
         if run.labels == "cpa":
             label_metrics = read_json(reports / "labels" / f"{run.source}-{run.target}-cpa.json")
-            if label_metrics is not None:
+            if label_metrics is not None and label_metrics.get("applicable", True):
                 accuracy[f"{run.source}->{run.target}"] = float(label_metrics["accuracy"])
     return results, accuracy, missing
 
@@ -126,7 +126,7 @@ def label_table(cfg, reports: Path) -> str:
         for target in cfg.targets:
             for method in cfg.labels.methods:
                 m = read_json(reports / "labels" / f"{source}-{target}-{method}.json")
-                if m is not None:
+                if m is not None and m.get("applicable", True):
                     lines.append(
                         f"| {source}->{target} | {method} | {m['num_labels']} | {100 * m['accuracy']:.1f} | "
                         f"{100 * m['fraction_ones']:.0f}% | {m.get('solver_failures', 0)} |"
