@@ -6,7 +6,7 @@ export PATH := $(abspath $(BIN)):$(PATH)
 # CPU torch on this machine; GPU users: make TORCH_SPEC="torch" (or install their CUDA build first)
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: setup run test bench clean-venv
+.PHONY: setup osmesa run test bench clean-venv
 
 $(BIN)/pearl: pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -17,7 +17,12 @@ $(BIN)/pearl: pyproject.toml
 
 setup: $(BIN)/pearl
 
-run: setup
+# off-screen rendering of the rollout videos on CPU needs OSMesa (Debian: libosmesa6)
+osmesa:
+	@ldconfig -p | grep -q libOSMesa || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && apt-get install -y -qq libosmesa6) \
+	  || echo "warning: libosmesa6 missing; install it or set video.enabled: false in params.yaml"; }
+
+run: setup osmesa
 	dvc repro
 
 test: setup

@@ -362,7 +362,7 @@ class CPAConfig(Section):
     batch_size: int = Field(4, ge=2, le=256, description="N: target segments per GW problem (paper: 4)")
     kmeans_restarts: int = Field(10, ge=1, le=1000, description="K-means n_init")
     normalise: Literal["standard", "none"] = Field(
-        "standard", description="standard: z-score every obs/action channel with the task's own segment statistics")
+        "none", description="none: raw (obs, action) as the paper's Algorithm 1 | standard: z-score every channel")
     cost: CostName = Field("euclidean", description="distance between flattened segments (paper: euclidean)")
     epsilon: float = Field(0.05, gt=0.0, le=10.0, description="entropic regularisation (costs are scaled to [0, 1])")
     max_iter: int = Field(200, ge=1, le=100_000, description="outer GW iterations")

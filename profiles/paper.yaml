@@ -89,8 +89,10 @@ cpa:                    # Cross-task Preference Alignment; also the pair samplin
   batch_size: 4         # N target segments per GW problem, N/clusters per cluster (paper: 4)
   kmeans_restarts: 10
   normalise: none       # raw (obs, action) Euclidean distances, as the paper's Algorithm 1; measured on the 8 Meta-World
-                        # pairs (scripted targets): none 64.5% mean CPA acc vs standard (per-channel z-score) 52.1%
-                        # (z-scoring inflates near-constant channels, so the experts stop being the tight source pair)
+                        # pairs (scripted targets), seeds 0/1: none 64.5/59.2% mean CPA acc vs standard (per-channel
+                        # z-score) 52.1/54.7% (z-scoring inflates near-constant channels, so the experts stop being the
+                        # tight source pair and GW's orientation is a coin flip). With none, drawer-open/sweep-into reach
+                        # 74-85% but door-close comes out inverted (31-43%): its expert cluster is not the tighter one
   cost: euclidean       # euclidean | cosine, between flattened (obs, action) segments
   epsilon: 0.05         # entropic GW regularisation; C_s and C_t are divided by their max first
   max_iter: 200         # outer GW iterations

@@ -6,10 +6,12 @@ Target pairs (shared by every label method, so all label sets of a pair are comp
    flattened to ``H * (d + a)`` numbers, raw by default (``normalise: none``, the paper's
    Algorithm 1: C = |x_i - x_j|_2 on the trajectories themselves); ``normalise: standard``
    z-scores each obs/action channel with the task's own segment statistics. Measured on the 8
-   Meta-World pairs: z-scoring blows near-constant channels (object pose while the arm flails) up to
-   unit variance, so the two source experts stop being the tight pair (faucet-close expert-expert
+   Meta-World pairs: z-scoring blows near-constant channels (likely the pose of objects a segment never
+   touches; not checked per channel) up to unit variance, so the two source experts stop being the tight pair (faucet-close expert-expert
    37.6 vs random-random 35.3; raw: 6.4 vs 12.1) and GW's orientation becomes arbitrary: mean CPA
-   accuracy 52% standard vs 65% raw;
+   accuracy 52/55% standard vs 65/59% raw (seeds 0/1). Raw features make the orientation follow
+   which target cluster is tighter: right on drawer-open and sweep-into (74-85%), inverted on
+   door-close (31-43%), whose expert cluster is as spread as its random one;
 2. K-means (k = ``clusters``) groups the target segments;
 3. each step draws ``N / k`` segments from every cluster (no repeats inside a step), shuffles
    them, and labels every pair j < j' of the batch; steps repeat until ``num_labels`` pairs.
