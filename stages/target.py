@@ -29,6 +29,7 @@ def target(
         if not is_robomimic_task(task):
             check_task(task)
         out = out or Path(f"data/target/{task}.zarr")
+        pebble = cfg.target.collector == "pebble" and not is_robomimic_task(task)
         if is_robomimic_task(task):  # issue 7: robosuite MH demos, generated or from a real hdf5
             from pipeline.collect.robomimic_hdf5 import collect_robomimic_hdf5
             from pipeline.collect.robomimic_mh import collect_scripted_mh
@@ -38,7 +39,7 @@ def target(
             else:
                 arrays, attrs = collect_scripted_mh(task, cfg, Path(f"data/robomimic/{task}.hdf5"))
             attrs["params"] = {"seed": cfg.seed, "robomimic": to_params(cfg.robomimic)}
-        elif cfg.target.collector == "pebble":
+        elif pebble:
             from pipeline.collect.pebble import collect_pebble, remove_checkpoint  # heavy: torch
 
             arrays, attrs = collect_pebble(task, cfg, out)
@@ -48,9 +49,9 @@ def target(
             attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target)}
         path = write_store(out, "target", arrays, attrs)
         typer.echo(f"wrote {path}: {len(arrays['actions'])} transitions, {len(arrays['segment_start'])} segments")
-        if cfg.target.collector == "pebble" or curve is not None:
+        if pebble or curve is not None:
             write_learning_curve(curve or Path(f"reports/pebble/{task}.tsv"), attrs.get("learning_curve", []))
-        if cfg.target.collector == "pebble":
+        if pebble:
             remove_checkpoint(out)  # only once the store is safely in place
             typer.echo(f"  {attrs['labels']} labels, final success {attrs['final_success_rate']:.2f}, "
                        f"mean held-out reward accuracy {attrs['mean_heldout_accuracy']}")
