@@ -43,3 +43,15 @@ def tmp_cfg_source():
     from pipeline.collect.source import collect_source
 
     return collect_source("faucet-close", tiny_config().source, seed=0)
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """One torch thread in every test: OpenMP spin-waits make 2 threads on a busy 2-core machine
+    ~20x slower than 1, and batched-vs-single-seed comparisons stay on one reduction order."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

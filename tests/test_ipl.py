@@ -18,14 +18,6 @@ from pipeline.rl.ipl import BatchedIPL, PreferencePairs, chi2_penalty, crop_segm
 TASK = "window-open"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def scripted(episode_length: int, probs: tuple[float, ...], per_level: int, random: int, segment_length: int, num_segments: int):
     cfg = TargetConfig.model_validate(
         {"episode_length": episode_length, "segment_length": segment_length, "num_segments": num_segments,

@@ -32,15 +32,6 @@ def dataset(episode_length: int, probs: tuple[float, ...], per_level: int, rando
     return collect_scripted(TASK, cfg, seed=0)[0]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """OpenMP spin-waits make 2 threads on a busy 2-core machine ~20x slower than 1."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def tiny_data() -> dict[str, np.ndarray]:
     return dataset(40, (0.0, 0.5), 1, 1)

@@ -17,14 +17,6 @@ OBS_DIM, ACTION_DIM = 3, 2
 SMALL = SACConfig(hidden_dim=32, hidden_depth=2, batch_size=64)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _bandit_batch(agent: SAC, size: int, generator: torch.Generator) -> Batch:
     """One-step task (not_done = 0): reward -(a - 0.5)^2 summed over action dims."""
     obs = torch.randn(size, OBS_DIM, generator=generator)
