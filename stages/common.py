@@ -28,3 +28,12 @@ def friendly_errors() -> Iterator[None]:
 
 def config(params: Path) -> Config:
     return load_config(params)
+
+
+def select_seeds(base_seed: int, seeds: str | None, num_seeds: int | None, default: list[int]) -> list[int]:
+    """The seeds a stage trains: ``--num-seeds N`` (base_seed..base_seed+N-1), else ``--seeds``, else ``default``."""
+    from stages.policy import parse_seeds
+
+    if num_seeds:
+        return [base_seed + i for i in range(num_seeds)]
+    return parse_seeds(seeds) if seeds else default

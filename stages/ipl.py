@@ -8,8 +8,7 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS_OPTION, config, friendly_errors
-from stages.policy import parse_seeds
+from stages.common import PARAMS_OPTION, config, friendly_errors, select_seeds
 
 
 def ipl(
@@ -34,7 +33,7 @@ def ipl(
         from pipeline.rl.ipl import BatchedIPL, PreferencePairs, train_ipl
 
         cfg = config(params)
-        seed_list = [cfg.seed + i for i in range(num_seeds)] if num_seeds else parse_seeds(seeds) if seeds else [cfg.seed]
+        seed_list = select_seeds(cfg.seed, seeds, num_seeds, [cfg.seed])
         if cfg.ipl.threads:
             torch.set_num_threads(cfg.ipl.threads)
         device = resolve_device(cfg.device)

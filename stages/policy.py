@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from stages.common import PARAMS_OPTION, config, friendly_errors
+from stages.common import PARAMS_OPTION, config, friendly_errors, select_seeds
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -25,10 +25,10 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def default_seeds(rewards: str) -> list[int]:
+def default_seeds(rewards: str, base_seed: int) -> list[int]:
     """A run's policy seeds are its reward models' seeds: read them from the rewards store."""
     if rewards in ("ground-truth", "constant"):
-        return [0]
+        return [base_seed]
     from pipeline.artifacts import read_store
 
     return [int(s) for s in read_store(rewards, "rewards")["seeds"]]
@@ -53,10 +53,7 @@ def policy(
         from pipeline.rl.iql import BatchedIQL, checkpoint, offline_data, resolve_rewards, train_iql
 
         cfg = config(params)
-        if num_seeds:
-            seed_list = [cfg.seed + i for i in range(num_seeds)]
-        else:
-            seed_list = parse_seeds(seeds) if seeds else default_seeds(rewards)
+        seed_list = select_seeds(cfg.seed, seeds, num_seeds, default_seeds(rewards, cfg.seed))
         if cfg.iql.threads:
             torch.set_num_threads(cfg.iql.threads)
         device = resolve_device(cfg.device)
