@@ -344,7 +344,7 @@ class VideoConfig(Section):
 
 CostName = Literal["euclidean", "cosine"]
 ActionFeature = Literal["magnitude", "smoothness", "autocorrelation", "spread"]
-LabelMethod = Literal["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed"]
+LabelMethod = Literal["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed", "few_shot_oracle"]
 
 
 class CPAConfig(Section):
@@ -405,6 +405,12 @@ class MixedLabelsConfig(Section):
     oracle_labels: int = Field(10, ge=0, le=10_000_000)
 
 
+class FewShotOracleConfig(Section):
+    """few_shot_oracle: only the scripted labels of the mixed set's oracle pairs (PT's few-shot baseline, Fig. 4)."""
+
+    oracle_labels: int = Field(10, ge=1, le=10_000_000, description="must equal labels.mixed.oracle_labels")
+
+
 class LabelsConfig(Section):
     """labels@<source>-<target>-<method>: label sets on target segment pairs, and their accuracy."""
 
@@ -418,6 +424,15 @@ class LabelsConfig(Section):
     cpa_fused: FusedCPAConfig = FusedCPAConfig()
     noisy: NoisyLabelsConfig = NoisyLabelsConfig()
     mixed: MixedLabelsConfig = MixedLabelsConfig()
+    few_shot_oracle: FewShotOracleConfig = FewShotOracleConfig()
+
+    @model_validator(mode="after")
+    def _few_shot_matches_mixed(self) -> "LabelsConfig":
+        # the baseline must see exactly the oracle pairs of the mixed set it is compared with
+        if "few_shot_oracle" in self.methods and self.few_shot_oracle.oracle_labels != self.mixed.oracle_labels:
+            raise ValueError(f"few_shot_oracle.oracle_labels={self.few_shot_oracle.oracle_labels} must equal "
+                             f"mixed.oracle_labels={self.mixed.oracle_labels} (the same oracle pairs)")
+        return self
 
     @field_validator("num_labels_by_target")
     @classmethod

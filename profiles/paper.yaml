@@ -104,7 +104,7 @@ cpa:                    # Cross-task Preference Alignment; also the pair samplin
   max_failure_fraction: 0.5
 
 labels:                 # labels@<source>-<target>-<method>
-  methods: [scripted, similarity, cpa, cpa_fused]   # DVC matrix axis (also: noisy, mixed)
+  methods: [scripted, similarity, cpa, cpa_fused]   # DVC matrix axis (also: noisy, mixed, few_shot_oracle)
   num_labels: 100       # labels per set
   num_labels_by_target: {window-open: 100, door-close: 100, drawer-open: 500, sweep-into: 1000, can-mh: 500, lift-mh: 500}   # the paper's counts
   scripted: {}          # the oracle: ground-truth segment returns, 1 = second preferred, ties 0.5
@@ -117,6 +117,8 @@ labels:                 # labels@<source>-<target>-<method>
     flip_fraction: 0.1  # paper: 0.1, 0.2, 0.3
   mixed:
     oracle_labels: 10   # few-shot: this many scripted labels, the rest CPA (paper: 0..20 of 100)
+  few_shot_oracle:      # PT's few-shot baseline: only the mixed set's oracle pairs, scripted labels
+    oracle_labels: 10   # must equal mixed.oracle_labels (checked)
 
 iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
   hidden: [256, 256]    # actor, critic, value

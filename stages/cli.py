@@ -12,6 +12,7 @@ from stages.profile import profile
 from stages.report import report
 from stages.reward import reward
 from stages.source import source
+from stages.study import study_app
 from stages.target import target
 
 app = typer.Typer(
@@ -29,6 +30,7 @@ app.command()(policy)
 app.command()(ipl)
 app.command()(evaluate)
 app.command()(report)
+app.add_typer(study_app, name="study")
 
 if __name__ == "__main__":
     app()

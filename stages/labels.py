@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import get_args
 
 import typer
 
 from pipeline.artifacts import read_store, write_store
+from pipeline.config import LabelMethod
 from pipeline.envs.metaworld import check_task
 from pipeline.envs.robomimic import is_robomimic_task
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
-METHODS = ("scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed")
+METHODS = get_args(LabelMethod)
 
 
 def labels(

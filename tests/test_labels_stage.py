@@ -32,6 +32,7 @@ def tiny(tmp_path_factory):
     params["target"]["scripted"].update(random_action_probs=[0.0, 0.3], episodes_per_level=2, random_episodes=2)
     params["labels"].update(num_labels=12)
     params["labels"]["mixed"].update(oracle_labels=4)
+    params["labels"]["few_shot_oracle"].update(oracle_labels=4)
     params["labels"]["noisy"].update(flip_fraction=0.25)
     (root / "params.yaml").write_text(yaml.safe_dump(params))
     for kind, task in (("source", SOURCE), ("target", TARGET)):
@@ -66,6 +67,27 @@ def test_every_method_writes_a_valid_label_set_and_metrics(tiny, method):
     if method in ("cpa", "cpa_fused", "mixed"):
         assert metrics["solver_failures"] == 0 and store["plans"].shape == (2, 4, 4)
         np.testing.assert_allclose(store["plans"].sum(axis=(1, 2)), 1.0, atol=1e-6)
+
+
+def test_few_shot_oracle_keeps_exactly_the_oracle_pairs_of_the_mixed_set(tiny):
+    for method in ("mixed", "few_shot_oracle"):
+        assert run_labels(tiny, method, f"fs-{method}").exit_code == 0
+    mixed, few = (read_store(tiny / f"fs-{m}.zarr", "labels") for m in ("mixed", "few_shot_oracle"))
+    oracle = mixed["is_oracle"]
+    assert len(few["label"]) == oracle.sum() == 4
+    np.testing.assert_array_equal(few["first"], mixed["first"][oracle])
+    np.testing.assert_array_equal(few["second"], mixed["second"][oracle])
+    np.testing.assert_array_equal(few["label"], mixed["oracle_label"][oracle])
+    assert json.loads((tiny / "fs-few_shot_oracle.json").read_text())["accuracy"] == 1.0
+
+
+def test_few_shot_oracle_must_match_the_mixed_count(tiny):
+    params = yaml.safe_load((tiny / "params.yaml").read_text())
+    params["labels"]["methods"] = ["mixed", "few_shot_oracle"]
+    params["labels"]["few_shot_oracle"]["oracle_labels"] = 5
+    (tiny / "mismatch.yaml").write_text(yaml.safe_dump(params))
+    result = run_labels(tiny, "few_shot_oracle", "mismatch", params="mismatch.yaml")
+    assert result.exit_code != 0 and "mixed.oracle_labels=4" in result.output
 
 
 def test_all_methods_label_the_same_pairs(tiny):

@@ -7,7 +7,7 @@ import numpy as np
 from pipeline.artifacts import Store
 from pipeline.config import Config, to_params
 from pipeline.labels.cpa import CPAProblemSet, LabelSet, assemble, batches_needed, cpa_labels, prepare
-from pipeline.labels.mix import mix_oracle
+from pipeline.labels.mix import mix_oracle, oracle_pairs_only
 from pipeline.labels.noisy import flip_labels
 from pipeline.labels.similarity import similarity_labels
 
@@ -42,6 +42,9 @@ def _label(method: str, problems: CPAProblemSet, cfg: Config, count: int) -> Lab
         return cpa_labels(problems, count, cfg.cpa, cfg.labels.cpa_fused)
     if method == "mixed":
         return mix_oracle(cpa_labels(problems, count, cfg.cpa), cfg.labels.mixed.oracle_labels, cfg.seed)
+    if method == "few_shot_oracle":
+        mixed = mix_oracle(cpa_labels(problems, count, cfg.cpa), cfg.labels.few_shot_oracle.oracle_labels, cfg.seed)
+        return oracle_pairs_only(mixed)
     raise ValueError(f"unknown label method {method!r}")
 
 

@@ -24,3 +24,17 @@ def mix_oracle(cpa: LabelSet, oracle_labels: int, seed: int) -> LabelSet:
     cpa.raw_score = np.where(is_oracle, cpa.oracle_label, cpa.extra["normalised_score"])
     cpa.extra["is_oracle"] = is_oracle
     return cpa
+
+
+def oracle_pairs_only(mixed: LabelSet) -> LabelSet:
+    """The mixed set cut down to its oracle pairs: the few-shot baseline sees the same scripted labels.
+
+    Per-pair arrays are subset; the per-problem solver records (plans, batch segments, diagnostics)
+    describe how the pairs were drawn and are kept whole.
+    """
+    keep = mixed.extra["is_oracle"]
+    per_pair = {name: mixed.extra[name][keep] for name in ("is_oracle", "normalised_score")}
+    solver = {name: value for name, value in mixed.extra.items() if name not in per_pair}
+    return LabelSet(first=mixed.first[keep], second=mixed.second[keep], label=mixed.oracle_label[keep].astype(np.float32),
+                    raw_score=mixed.oracle_label[keep].astype(np.float64), oracle_label=mixed.oracle_label[keep],
+                    batch=mixed.batch[keep], cross_cluster=mixed.cross_cluster[keep], extra={**per_pair, **solver})

@@ -1,0 +1,273 @@
+"""The paper's studies as DVC experiments: what each one queues, and its table from `dvc exp show`.
+
+A study is a list of experiments on one axis (a parameter, or the label set). Every experiment
+replaces ``runs`` by the study's own runs (named ``<source>-<target>-<labels>-<reward>`` like the
+main table's) and sets the axis value with ``-S`` overrides, so one queued experiment trains only
+the cells that the study compares; the stages it shares with other experiments (source, target,
+label sets) come from DVC's run cache.
+
+The quick profile adds ``QUICK_BUDGET`` (fewer evaluation episodes, no videos) so that every
+study fits a 2-core machine; the paper profile runs the same experiments at full size on the
+paper's task pairs.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+Pair = tuple[str, str]
+
+QUICK_BUDGET = ("eval.episodes=10", "video.enabled=false")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of an experiment: a label method and a reward model (IQL policy)."""
+
+    labels: str
+    reward: str
+
+    def run_name(self, pair: Pair) -> str:
+        return f"{pair[0]}-{pair[1]}-{self.labels}-{self.reward}"
+
+    @property
+    def column(self) -> str:
+        names = {"pt": "PT", "rpt": "RPT", "pt_semi": "PT+Semi"}
+        label = {"scripted": "", "cpa": "+CPA", "mixed": "+CPA", "few_shot_oracle": " (oracle only)",
+                 "noisy": " (noisy)", "similarity": "+Sim"}.get(self.labels, f"+{self.labels}")
+        return names[self.reward] + label
+
+
+@dataclass(frozen=True)
+class Point:
+    """One experiment: the axis value, its -S overrides and the cells it trains."""
+
+    value: float | str
+    overrides: tuple[str, ...]
+    cells: tuple[Cell, ...]
+
+
+@dataclass(frozen=True)
+class Study:
+    name: str
+    title: str
+    paper: str  # where the paper reports it
+    axis: str  # the parameter (or label setting) the points vary
+    points: tuple[Point, ...]
+    paper_pairs: tuple[Pair, ...]  # the pairs the paper shows (used with the paper profile)
+    paper_table: str | None = None  # key in reports/paper_results.json, if the paper gives numbers
+    notes: str = ""
+    extra_overrides: tuple[str, ...] = field(default=())
+
+    def experiment_name(self, point: Point) -> str:
+        text = str(point.value).replace(".", "p").replace("-", "m")
+        return f"{self.name}-{text}"
+
+    def label_methods(self, point: Point) -> list[str]:
+        return sorted({cell.labels for cell in point.cells})
+
+
+RPT_CPA = Cell("cpa", "rpt")
+
+
+def _few_shot_point(oracle: int) -> Point:
+    if not oracle:  # no oracle labels at all: RPT on pure CPA labels, and PT has nothing to learn from
+        return Point(0, ("labels.mixed.oracle_labels=0",), (Cell("mixed", "rpt"),))
+    return Point(oracle, (f"labels.mixed.oracle_labels={oracle}", f"labels.few_shot_oracle.oracle_labels={oracle}"),
+                 (Cell("mixed", "rpt"), Cell("few_shot_oracle", "pt")))
+
+
+def _sweep(name: str, key: str, values: tuple[float, ...], paper: str, pairs: tuple[Pair, ...], notes: str = "") -> Study:
+    return Study(name, f"RPT+CPA across {key}", paper, key,
+                 tuple(Point(v, (f"{key}={v}",), (RPT_CPA,)) for v in values), pairs, notes=notes)
+
+
+SWEEP_PAIRS: tuple[Pair, ...] = (("button-press", "sweep-into"), ("faucet-close", "window-open"), ("square-mh", "lift-mh"))
+
+STUDIES: dict[str, Study] = {study.name: study for study in (
+    Study("few-shot", "Few-shot: RPT on F_oracle scripted + (N - F_oracle) CPA labels vs PT on the F_oracle scripted labels alone",
+          "Fig. 4", "labels.mixed.oracle_labels", tuple(_few_shot_point(f) for f in (0, 5, 10, 15, 20)),
+          (("faucet-close", "door-close"), ("faucet-close", "window-open"), ("square-mh", "lift-mh")),
+          notes="PT (oracle only) is trained on exactly the mixed set's scripted pairs; at F_oracle = 0 it has no labels."),
+    Study("label-noise", "Label noise: PT vs RPT on scripted labels with a fraction flipped", "Fig. 5",
+          "labels.noisy.flip_fraction",
+          tuple(Point(p, (f"labels.noisy.flip_fraction={p}",), (Cell("noisy", "pt"), Cell("noisy", "rpt"))) for p in (0.1, 0.2, 0.3)),
+          (("faucet-close", "door-close"), ("faucet-close", "window-open"), ("square-mh", "lift-mh"))),
+    Study("cost-function", "CPA cost function: Euclidean vs cosine (RPT+CPA)", "Table 2", "cpa.cost",
+          tuple(Point(c, (f"cpa.cost={c}",), (RPT_CPA,)) for c in ("euclidean", "cosine")),
+          (("button-press", "sweep-into"), ("faucet-close", "window-open"), ("square-mh", "lift-mh")),
+          paper_table="table_cost_functions"),
+    Study("num-source", "Number of source trajectories M (RPT+CPA)", "Table 6", "source.num_trajectories",
+          tuple(Point(m, (f"source.num_trajectories={m}",), (RPT_CPA,)) for m in (4, 8, 16)),
+          (("button-press", "drawer-open"), ("faucet-close", "window-open")), paper_table="table_num_source_trajectories"),
+    _sweep("rpt-lambda", "rpt.lambda", (0.001, 0.01, 0.1, 1.0), "App. E, Fig. 7", SWEEP_PAIRS),
+    _sweep("rpt-alpha", "rpt.alpha", (0.001, 0.01, 0.1, 1.0), "App. E, Fig. 8", SWEEP_PAIRS),
+    _sweep("rpt-eta", "rpt.eta", (0.1, 1.0, 10.0), "App. E, Fig. 9", SWEEP_PAIRS,
+           notes="The paper sweeps eta in {0.1, 1, 10} on Window Open and Lift-MH and {50, 100, 200} on Sweep Into."),
+)}
+
+
+def get_study(name: str) -> Study:
+    if name not in STUDIES:
+        raise KeyError(f"unknown study {name!r}; known: {', '.join(STUDIES)}")
+    return STUDIES[name]
+
+
+# ---- queueing -------------------------------------------------------------------------------------
+
+def hydra_dict(mapping: dict) -> str:
+    """A nested dict in Hydra's override grammar (what `dvc exp run -S` parses)."""
+    def value(v):
+        if isinstance(v, dict):
+            return hydra_dict(v)
+        return str(v)
+    return "{" + ", ".join(f"{k}: {value(v)}" for k, v in mapping.items()) + "}"
+
+
+def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: int, quick: bool) -> list[str]:
+    """The -S overrides of one experiment: its pairs, label sets, runs, axis value and budget."""
+    runs = {cell.run_name(pair): {"source": pair[0], "target": pair[1], "labels": cell.labels, "reward": cell.reward,
+                                  "policy": "iql", "seeds": seeds}
+            for pair in pairs for cell in point.cells}
+    sources = sorted({p[0] for p in pairs})
+    targets = sorted({p[1] for p in pairs})
+    overrides = [f"sources=[{', '.join(sources)}]", f"targets=[{', '.join(targets)}]",
+                 f"labels.methods=[{', '.join(study.label_methods(point))}]",
+                 "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}", *point.overrides, *study.extra_overrides]
+    return overrides + list(QUICK_BUDGET if quick else ())
+
+
+# ---- the report -----------------------------------------------------------------------------------
+
+def experiments_from_exp_show(rows: list[dict]) -> dict[str, dict]:
+    """Name -> {params, metrics, rev, timestamp} of every experiment in `dvc exp show --json` output.
+
+    When a name appears under several baselines, the newest run wins.
+    """
+    found: dict[str, dict] = {}
+    for baseline in rows:
+        for group in baseline.get("experiments") or []:
+            for rev in group.get("revs") or []:
+                data, name = rev.get("data") or {}, rev.get("name")
+                if not name or rev.get("error"):
+                    continue
+                entry = {"rev": rev.get("rev"), "timestamp": data.get("timestamp") or "",
+                         "params": (data.get("params") or {}).get("params.yaml", {}).get("data", {}),
+                         "metrics": {path: m.get("data", {}) for path, m in (data.get("metrics") or {}).items()}}
+                if name not in found or entry["timestamp"] > found[name]["timestamp"]:
+                    found[name] = entry
+    return found
+
+
+def cell_metrics(exp: dict, cell: Cell, pair: Pair) -> dict:
+    """Success (mean, std over seeds), label accuracy and reward-model accuracy of one cell."""
+    run = cell.run_name(pair)
+    metrics = exp["metrics"]
+    evaluation = metrics.get(f"reports/eval/{run}.json", {})
+    reward = metrics.get(f"reports/rewards/{run}.json", {})
+    labels = metrics.get(f"reports/labels/{pair[0]}-{pair[1]}-{cell.labels}.json", {})
+    return {"success_mean": evaluation.get("success_mean"), "success_std": evaluation.get("success_std"),
+            "episodes": evaluation.get("episodes_per_seed"), "seeds": len(evaluation.get("seeds") or []) or None,
+            "label_accuracy": labels.get("accuracy"), "num_labels": labels.get("num_labels"),
+            "reward_oracle_accuracy": reward.get("oracle_accuracy_all_pairs"),
+            "reward_return_pearson": reward.get("return_pearson")}
+
+
+def study_table(study: Study, experiments: dict[str, dict], pairs: tuple[Pair, ...]) -> list[dict]:
+    """One row per (pair, point, cell) with its metrics; missing experiments are listed as such."""
+    rows = []
+    for pair in pairs:
+        for point in study.points:
+            name = study.experiment_name(point)
+            exp = experiments.get(name)
+            for cell in point.cells:
+                row = {"pair": f"{pair[0]}->{pair[1]}", "value": point.value, "experiment": name, "method": cell.column}
+                row.update(cell_metrics(exp, cell, pair) if exp else {"missing": True})
+                rows.append(row)
+    return rows
+
+
+def _pct(value) -> str:
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{100 * value:.1f}"
+
+
+def _success(row: dict) -> str:
+    if row.get("missing"):
+        return "not run"
+    if row["success_mean"] is None:
+        return "–"
+    return f"{_pct(row['success_mean'])} ± {_pct(row['success_std'])}"
+
+
+def paper_value(study: Study, paper: dict, pair: str, value, column: str) -> str:
+    """The paper's number for a table cell, where the paper gives numbers (Tables 2 and 6)."""
+    table = paper.get(study.paper_table or "", {}).get(pair, {}).get(str(value), {})
+    entry = table.get(column)
+    if entry is None:
+        return ""
+    return f"{entry[0]:.1f} ± {entry[1]:.1f}" if isinstance(entry, list) else f"{entry:.1f}"
+
+
+def markdown(study: Study, rows: list[dict], paper: dict, budget: str) -> str:
+    lines = [f"# {study.title}", "", f"Paper: {study.paper}. Axis: `{study.axis}`. {budget}", ""]
+    if study.notes:
+        lines += [study.notes, ""]
+    has_paper = study.paper_table is not None
+    header = ["pair", study.axis, "method", "success %", "label acc. %", "reward-model oracle acc. %", "reward/return Pearson"]
+    header += ["paper success %", "paper CPA acc. %"] if has_paper else []
+    lines += ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    for row in rows:
+        cells = [row["pair"], str(row["value"]), row["method"], _success(row), _pct(row.get("label_accuracy")),
+                 _pct(row.get("reward_oracle_accuracy")),
+                 "–" if row.get("reward_return_pearson") is None else f"{row['reward_return_pearson']:.2f}"]
+        if has_paper:
+            cells += [paper_value(study, paper, row["pair"], row["value"], "RPT+CPA"),
+                      paper_value(study, paper, row["pair"], row["value"], "CPA_acc")]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(study: Study, rows: list[dict], path) -> None:
+    """Success against the axis value, one line per (pair, method), seed std as error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    lines: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        if not row.get("missing") and row["success_mean"] is not None:
+            lines.setdefault((row["pair"], row["method"]), []).append(row)
+    numeric = all(isinstance(p.value, (int, float)) for p in study.points)
+    for (pair, method), points in lines.items():
+        xs = [r["value"] if numeric else str(r["value"]) for r in points]
+        ax.errorbar(xs, [100 * r["success_mean"] for r in points], yerr=[100 * (r["success_std"] or 0) for r in points],
+                    marker="o", capsize=3, label=f"{pair} {method}")
+    positive = numeric and all(p.value > 0 for p in study.points)
+    if positive and max(p.value for p in study.points) / min(p.value for p in study.points) >= 100:
+        ax.set_xscale("log")
+    ax.set_xlabel(study.axis)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(-5, 105)
+    ax.set_title(f"{study.name} ({study.paper})")
+    if lines:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(study: Study, rows: list[dict], paper: dict, budget: str, out_dir) -> list:
+    """reports/studies/<study>.{md,json,png}."""
+    from pathlib import Path
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    md, js, png = (out_dir / f"{study.name}{ext}" for ext in (".md", ".json", ".png"))
+    md.write_text(markdown(study, rows, paper, budget))
+    js.write_text(json.dumps({"study": study.name, "axis": study.axis, "rows": rows}, indent=2))
+    plot(study, rows, png)
+    return [md, js, png]

@@ -1,0 +1,144 @@
+"""`pearl study`: queue a paper study as DVC experiments, and turn `dvc exp show` into its table."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import typer
+
+from pipeline.config import ConfigError, load_config
+from pipeline.studies import STUDIES, Pair, Study, get_study, point_overrides, study_table, write_report, experiments_from_exp_show
+from stages.common import PARAMS_OPTION, friendly_errors
+
+study_app = typer.Typer(help="The paper's studies as DVC experiments (queue them, then report them).",
+                        no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
+
+PAIR_OPTION = typer.Option(None, "--pair", help="source:target (repeatable); default: the params' first pair "
+                                                "(quick profile) or the paper's pairs of the study (paper profile)")
+
+
+def _study(name: str) -> Study:
+    try:
+        return get_study(name)
+    except KeyError as err:
+        raise typer.BadParameter(str(err.args[0])) from None
+
+
+def _pairs(study: Study, pair: list[str] | None, params: Path) -> tuple[Pair, ...]:
+    cfg = load_config(params)
+    if pair:
+        bad = [p for p in pair if p.count(":") != 1]
+        if bad:
+            raise typer.BadParameter(f"--pair {bad[0]!r}: expected source:target, e.g. faucet-close:window-open")
+        return tuple(tuple(p.split(":")) for p in pair)  # type: ignore[return-value]
+    return study.paper_pairs if cfg.profile == "paper" else ((cfg.sources[0], cfg.targets[0]),)
+
+
+def _dvc(*args: str, capture: bool = False) -> subprocess.CompletedProcess:
+    if shutil.which("dvc") is None:
+        raise typer.BadParameter("dvc is not on PATH: activate the project's .venv (make run sets it up)")
+    return subprocess.run(["dvc", *args], check=True, text=True, capture_output=capture)
+
+
+def _check_overrides(params: Path, overrides: list[str], name: str) -> None:
+    """Apply the overrides to a copy of params.yaml and validate it, before DVC queues anything."""
+    from dvc.utils.hydra import apply_overrides
+
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp) / "params.yaml"
+        shutil.copyfile(params, copy)
+        apply_overrides(str(copy), overrides)
+        try:
+            load_config(copy)
+        except ConfigError as err:
+            raise ConfigError(f"experiment {name}: {err}") from None
+
+
+def existing_experiments() -> set[str]:
+    listing = _dvc("exp", "list", "--all-commits", "--name-only", capture=True).stdout
+    return {line.strip() for line in listing.splitlines() if line.strip()}
+
+
+@study_app.command("list")
+def list_studies() -> None:
+    """The studies, their axis values and the cells each experiment trains."""
+    for study in STUDIES.values():
+        cells = sorted({c.column for p in study.points for c in p.cells})
+        typer.echo(f"{study.name:14s} {study.paper:15s} {study.axis} in {[p.value for p in study.points]}: {', '.join(cells)}")
+
+
+@study_app.command()
+def queue(
+    name: str = typer.Argument(..., help=f"one of {', '.join(STUDIES)}"),
+    pair: list[str] = PAIR_OPTION,
+    seeds: int = typer.Option(2, min=1, help="seeds per run (trained batched)"),
+    start: bool = typer.Option(False, help="also start the queue (`dvc queue start -j JOBS`)"),
+    jobs: int = typer.Option(1, min=1, help="parallel queue workers with --start (one per free core)"),
+    replace: bool = typer.Option(False, help="remove and requeue experiments of this study that exist already"),
+    dry_run: bool = typer.Option(False, help="print the `dvc exp run` commands only"),
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Queue one DVC experiment per point of study NAME (the quick profile adds a small evaluation budget)."""
+    with friendly_errors():
+        study = _study(name)
+        pairs = _pairs(study, pair, params)
+        quick = load_config(params).profile == "quick"
+        done = set() if dry_run else existing_experiments()
+        for point in study.points:
+            exp = study.experiment_name(point)
+            overrides = point_overrides(study, point, pairs, seeds, quick)
+            _check_overrides(params, overrides, exp)
+            command = ["exp", "run", "--queue", "--name", exp] + [arg for o in overrides for arg in ("-S", o)]
+            if dry_run:
+                typer.echo("dvc " + " ".join(f"'{a}'" if " " in a or "{" in a else a for a in command))
+                continue
+            if exp in done and not replace:
+                typer.echo(f"{exp}: exists already, skipped (--replace requeues it)")
+                continue
+            if exp in done:
+                _dvc("exp", "remove", exp)
+            _dvc(*command)
+        if start and not dry_run:
+            _dvc("queue", "start", "--jobs", str(jobs))
+            typer.echo(f"started {jobs} worker(s); `dvc queue status` to follow, then `pearl study report {name}`")
+
+
+@study_app.command("report")
+def report_study(
+    name: str = typer.Argument(..., help=f"one of {', '.join(STUDIES)}"),
+    pair: list[str] = PAIR_OPTION,
+    exp_json: Path = typer.Option(None, help="a saved `dvc exp show --json -A` output instead of calling dvc"),
+    paper_results: Path = typer.Option(Path("reports/paper_results.json"), help="the paper's numbers"),
+    out_dir: Path = typer.Option(Path("reports/studies"), help="writes <study>.md, .json and .png here"),
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Tabulate and plot study NAME from its DVC experiments (success, label and reward-model accuracy)."""
+    with friendly_errors():
+        study = _study(name)
+        pairs = _pairs(study, pair, params)
+        if exp_json:
+            rows = json.loads(exp_json.read_text())
+        else:
+            rows = json.loads(_dvc("exp", "show", "--json", "--all-commits", capture=True).stdout)
+        experiments = experiments_from_exp_show(rows)
+        table = study_table(study, experiments, pairs)
+        found = [experiments[study.experiment_name(p)] for p in study.points if study.experiment_name(p) in experiments]
+        if not found:
+            raise typer.BadParameter(f"no experiment of study {name!r} found; queue it: pearl study queue {name} --start")
+        paper = json.loads(paper_results.read_text()) if paper_results.is_file() else {}
+        paths = write_report(study, table, paper, budget_line(found[0]["params"]), out_dir)
+        typer.echo(paths[0].read_text())
+        typer.echo("wrote " + ", ".join(map(str, paths)))
+
+
+def budget_line(params: dict) -> str:
+    """The budget the experiments ran with, read from their own params."""
+    runs = params.get("runs") or {}
+    seeds = sorted({r.get("seeds") for r in runs.values()})
+    iql, evaluation = params.get("iql", {}), params.get("eval", {})
+    return (f"Budget ({params.get('profile', '?')} profile): {seeds} seeds per run, {iql.get('steps')} IQL steps, "
+            f"{evaluation.get('episodes')} evaluation episodes per seed, {params.get('labels', {}).get('num_labels')} labels.")
