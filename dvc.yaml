@@ -222,11 +222,35 @@ stages:
             x: step
             y: success_mean
 
+  similarity:           # task similarity of every source x target pair vs its CPA accuracy (paper App. F.1)
+    cmd: >-
+      pearl similarity --stores-dir data --labels-dir reports/labels
+      --out reports/similarity.json --markdown reports/similarity.md
+    deps:
+      - data/source
+      - data/target
+      - reports/labels
+      - pipeline/similarity.py
+      - stages/similarity.py
+      - pipeline/artifacts.py
+    params:
+      - seed
+      - sources
+      - targets
+      - similarity
+    metrics:
+      - reports/similarity.json:
+          cache: false
+    outs:
+      - reports/similarity.md:
+          cache: false
+
   report:               # reports/results.md: Table 1 layout, ours beside the paper's
     cmd: pearl report --out reports/results.md
     deps:
       - reports/eval
       - reports/labels
+      - reports/similarity.md
       - reports/paper_results.json
       - pipeline/report.py
     params:

@@ -172,6 +172,7 @@ video:                  # reports/videos/<run>.gif of the final policy (needs li
   frame_every: 4
   size: 240
   camera: corner
+  robomimic_camera: agentview  # robosuite camera for Robomimic tasks (Robomimic's own datasets use it too)
   fps: 15
   format: gif           # mp4 needs imageio-ffmpeg
   backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa
@@ -210,6 +211,26 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
 
 control:                # control@<target>: IQL on a constant reward, the no-preference baseline
   seeds: 2
+
+similarity:             # similarity: task similarity of every source x target pair (paper App. F.1, `pearl similarity`)
+  max_transitions: 5000  # (s, a, s') transitions subsampled per task
+  holdout_fraction: 0.2 # source transitions kept out of the RBM: the JSD's reference error distribution
+  std_floor: 0.01       # per-channel std floor when standardising (constant channels, e.g. a fixed goal)
+  jsd_bins: 30          # shared histogram bins over log reconstruction errors
+  rbm:                  # Gaussian-Bernoulli RBM on the source's standardised (s, a, s') (Ammar et al. 2014), CD-k
+    hidden: 32
+    cd_k: 1
+    steps: 300
+    batch_size: 64
+    lr: 1.0e-3          # Adam on the CD free-energy gap
+  vae:                  # per-task VAE on standardised (s, a); latent distance under the source's VAE
+    latent_dim: 8
+    hidden: 64
+    steps: 400
+    batch_size: 128
+    lr: 1.0e-3
+    beta: 1.0           # weight of the KL term
+  threads: 1            # torch CPU threads (0 = all)
 
 # Runs: one cell of the results table each (reward@, policy@, evaluate@<run> stages). The
 # label-free control (IQL on a constant reward) runs once per target as control@<target>.

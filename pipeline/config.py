@@ -337,6 +337,7 @@ class VideoConfig(Section):
     frame_every: int = Field(4, ge=1, le=100, description="render every Nth step")
     size: int = Field(240, ge=16, le=2048, description="frame width = height in pixels")
     camera: str = Field("corner", min_length=1, description="Meta-World camera name")
+    robomimic_camera: str = Field("agentview", min_length=1, description="robosuite camera name for Robomimic tasks")
     fps: int = Field(15, ge=1, le=120)
     format: Literal["gif", "mp4"] = Field("gif", description="mp4 needs imageio-ffmpeg")
     backend: Literal["auto", "osmesa", "egl"] = Field("auto", description="MUJOCO_GL; auto = egl with CUDA, else osmesa")
@@ -470,6 +471,39 @@ class RunConfig(Section):
         return self
 
 
+class RBMConfig(Section):
+    """Gaussian-Bernoulli RBM of the reconstruction-error measure (Ammar et al. 2014), trained by CD-k."""
+
+    hidden: int = Field(32, ge=1, le=4096, description="binary hidden units")
+    cd_k: int = Field(1, ge=1, le=100, description="Gibbs steps of contrastive divergence")
+    steps: int = Field(300, ge=1, le=1_000_000, description="gradient steps")
+    batch_size: int = Field(64, ge=1, le=100_000)
+    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate")
+
+
+class VAEConfig(Section):
+    """Per-task VAE of the latent-distance measure: MLP encoder/decoder, Gaussian latent."""
+
+    latent_dim: int = Field(8, ge=1, le=1024)
+    hidden: int = Field(64, ge=1, le=4096, description="width of the one hidden layer of encoder and decoder")
+    steps: int = Field(400, ge=1, le=1_000_000, description="gradient steps")
+    batch_size: int = Field(128, ge=1, le=100_000)
+    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate")
+    beta: float = Field(1.0, ge=0.0, le=100.0, description="weight of the KL term")
+
+
+class SimilarityConfig(Section):
+    """Task-similarity measures between a source and a target (paper Appendix F.1)."""
+
+    max_transitions: int = Field(5000, ge=10, le=10_000_000, description="transitions subsampled per task")
+    holdout_fraction: float = Field(0.2, gt=0.0, lt=1.0, description="source transitions held out from the RBM for the JSD")
+    std_floor: float = Field(0.01, gt=0.0, le=10.0, description="floor on per-channel stds when standardising")
+    jsd_bins: int = Field(30, ge=2, le=10_000, description="shared histogram bins of log reconstruction errors")
+    rbm: RBMConfig = RBMConfig()
+    vae: VAEConfig = VAEConfig()
+    threads: int = Field(1, ge=0, le=256, description="torch CPU threads (0 = all)")
+
+
 class Config(Section):
     """Everything in params.yaml."""
 
@@ -492,6 +526,7 @@ class Config(Section):
     eval: EvalConfig = EvalConfig()
     video: VideoConfig = VideoConfig()
     control: ControlConfig = ControlConfig()
+    similarity: SimilarityConfig = SimilarityConfig()
     runs: dict[str, RunConfig] = Field(default_factory=dict, description="IQL runs on a reward model (a DVC foreach axis)")
     ipl_runs: dict[str, RunConfig] = Field(default_factory=dict, description="IPL runs, straight from the labels (a DVC foreach axis)")
 

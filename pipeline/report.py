@@ -61,7 +61,8 @@ def _paper_cell(paper_row: dict, column: str) -> str:
 
 
 def results_table(
-    results: list[RunResult], cpa_accuracy: dict[str, float], paper: dict[str, Any]
+    results: list[RunResult], cpa_accuracy: dict[str, float], paper: dict[str, Any],
+    not_applicable: dict[tuple[str, str], str] | None = None,
 ) -> str:
     """Markdown table: one row per pair, each cell `ours (paper)`, success in percent."""
     rows_paper = paper["table1_main"]["rows"]
@@ -78,6 +79,8 @@ def results_table(
         for column in columns:
             run = by_key.get((pair, column))
             ours = _cell(100 * run.mean, 100 * run.std) if run else "—"
+            if not run and (pair, column) in (not_applicable or {}):
+                ours = f"n/a: {not_applicable[(pair, column)]}"
             if run:
                 sums[column].append(100 * run.mean)
             cells.append(f"{ours} ({_paper_cell(paper_row, column)})")
@@ -117,6 +120,19 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
             if label_metrics is not None and label_metrics.get("applicable", True):
                 accuracy[f"{run.source}->{run.target}"] = float(label_metrics["accuracy"])
     return results, accuracy, missing
+
+
+def not_applicable_cells(cfg, reports: Path) -> dict[tuple[str, str], str]:
+    """(pair, column) -> reason, for the table's pairs whose label set of a method is not applicable
+    (e.g. PT+Sim between tasks whose observation dimensions differ)."""
+    pairs = {(r.source, r.target) for r in {**cfg.runs, **cfg.ipl_runs}.values()}
+    cells = {}
+    for source, target in sorted(pairs):
+        for (labels, reward, policy), column in METHOD_COLUMNS.items():
+            m = read_json(reports / "labels" / f"{source}-{target}-{labels}.json")
+            if m is not None and m.get("applicable", True) is False:
+                cells[(f"{source}->{target}", column)] = m.get("reason", "not applicable")
+    return cells
 
 
 def label_table(cfg, reports: Path) -> str:
@@ -173,12 +189,16 @@ def build_report(cfg, reports: Path, paper: dict[str, Any]) -> str:
         "Meta-World v2 with PEBBLE target datasets, 5 seeds and 1M IQL steps, so quick-profile "
         "numbers are not comparable in scale.",
         "",
-        results_table(results, accuracy, paper),
+        results_table(results, accuracy, paper, not_applicable_cells(cfg, reports)),
         "",
         "## Label sets",
         "",
         label_table(cfg, reports),
     ]
+    similarity = reports / "similarity.md"
+    if similarity.is_file():  # the similarity stage's table, under this report's heading
+        body = similarity.read_text().split("\n", 1)[1].strip()
+        parts += ["", "## Task similarity vs CPA accuracy (paper App. F.1)", "", body]
     if curves_png:
         parts += ["", "## Learning curves", "", f"![learning curves]({curves_png.relative_to(reports)})"]
     if videos:

@@ -6,8 +6,8 @@ main table's) and sets the axis value with ``-S`` overrides, so one queued exper
 the cells that the study compares; the stages it shares with other experiments (source, target,
 label sets) come from DVC's run cache.
 
-The quick profile adds ``QUICK_BUDGET`` (fewer evaluation episodes, no videos) so that every
-study fits a 2-core machine; the paper profile runs the same experiments at full size on the
+The quick profile adds ``QUICK_BUDGET`` (half the IQL steps, fewer evaluation episodes, no videos)
+so that every study fits a 2-core machine; the paper profile runs the same experiments at full size on the
 paper's task pairs.
 """
 
@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 Pair = tuple[str, str]
 
-QUICK_BUDGET = ("eval.episodes=10", "video.enabled=false")
+# 3000 IQL steps, 10 final and 5 curve episodes per seed, no video: ~2 min per run on 2 cores
+QUICK_BUDGET = ("iql.steps=3000", "iql.eval_interval=3000", "eval.episodes=10", "eval.curve_episodes=5", "video.enabled=false")
 
 
 @dataclass(frozen=True)
@@ -60,13 +61,15 @@ class Study:
     paper_table: str | None = None  # key in reports/paper_results.json, if the paper gives numbers
     notes: str = ""
     extra_overrides: tuple[str, ...] = field(default=())
+    required_labels: tuple[str, ...] = ()  # label sets every point needs besides its cells'
+    all_pairs_in_quick: bool = False  # the quick profile runs the paper's pairs too (cheap studies)
 
     def experiment_name(self, point: Point) -> str:
         text = str(point.value).replace(".", "p").replace("-", "m")
         return f"{self.name}-{text}"
 
     def label_methods(self, point: Point) -> list[str]:
-        return sorted({cell.labels for cell in point.cells})
+        return sorted({cell.labels for cell in point.cells} | set(self.required_labels))
 
 
 RPT_CPA = Cell("cpa", "rpt")
@@ -84,6 +87,8 @@ def _sweep(name: str, key: str, values: tuple[float, ...], paper: str, pairs: tu
                  tuple(Point(v, (f"{key}={v}",), (RPT_CPA,)) for v in values), pairs, notes=notes)
 
 
+METAWORLD_PAIRS: tuple[Pair, ...] = tuple((s, t) for s in ("button-press", "faucet-close")
+                                         for t in ("window-open", "door-close", "drawer-open", "sweep-into"))
 SWEEP_PAIRS: tuple[Pair, ...] = (("button-press", "sweep-into"), ("faucet-close", "window-open"), ("square-mh", "lift-mh"))
 
 STUDIES: dict[str, Study] = {study.name: study for study in (
@@ -106,6 +111,10 @@ STUDIES: dict[str, Study] = {study.name: study for study in (
     _sweep("rpt-alpha", "rpt.alpha", (0.001, 0.01, 0.1, 1.0), "App. E, Fig. 8", SWEEP_PAIRS),
     _sweep("rpt-eta", "rpt.eta", (0.1, 1.0, 10.0), "App. E, Fig. 9", SWEEP_PAIRS,
            notes="The paper sweeps eta in {0.1, 1, 10} on Window Open and Lift-MH and {50, 100, 200} on Sweep Into."),
+    Study("task-similarity", "Task similarity (RBM reconstruction error, JSD, VAE latent distance) vs CPA accuracy",
+          "App. F.1, Table 9", "pairs", (Point("meta-world", (), ()),), METAWORLD_PAIRS, required_labels=("cpa",),
+          all_pairs_in_quick=True, notes="No policy is trained: the experiment collects the 8 pairs' datasets, labels them "
+          "with CPA and runs the similarity stage."),
 )}
 
 
@@ -159,6 +168,14 @@ def experiments_from_exp_show(rows: list[dict]) -> dict[str, dict]:
                 if name not in found or entry["timestamp"] > found[name]["timestamp"]:
                     found[name] = entry
     return found
+
+
+def similarity_rows(experiments: dict[str, dict], study: Study) -> list[dict]:
+    """The similarity stage's per-pair rows (reports/similarity.json) of the study's experiment."""
+    exp = experiments.get(study.experiment_name(study.points[0]))
+    report = (exp or {}).get("metrics", {}).get("reports/similarity.json", {})
+    return [dict(row, experiment=study.experiment_name(study.points[0])) for row in report.get("pairs", [])] + (
+        [{"pearson": report.get("pearson", {})}] if report else [])
 
 
 def cell_metrics(exp: dict, cell: Cell, pair: Pair) -> dict:
@@ -260,6 +277,55 @@ def plot(study: Study, rows: list[dict], path) -> None:
     plt.close(fig)
 
 
+SIMILARITY_MEASURES = ("reconstruction_error", "jsd", "latent_distance", "latent_distance_symmetric")
+
+
+def _num(value, digits: int) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def similarity_markdown(study: Study, rows: list[dict]) -> str:
+    pairs = [r for r in rows if "pair" in r]
+    pearson = next((r["pearson"] for r in rows if "pearson" in r), {})
+    lines = [f"# {study.title}", "", f"Paper: {study.paper}. {study.notes}", "",
+             "| pair | reconstruction error | JSD | latent distance | latent distance (sym.) | CPA acc. % | paper RE | paper LD | paper CPA acc. % |",
+             "|" + " --- |" * 9]
+    for r in pairs:
+        if not r.get("applicable", True):
+            lines.append(f"| {r['pair']} | {r.get('reason', 'not applicable')} |" + " |" * 8)
+            continue
+        p = r.get("paper") or {}
+        lines.append(f"| {r['pair']} | {_num(r.get('reconstruction_error'), 1)} | {_num(r.get('jsd'), 3)} | "
+                     f"{_num(r.get('latent_distance'), 2)} | {_num(r.get('latent_distance_symmetric'), 2)} | "
+                     f"{_pct(r.get('cpa_accuracy'))} | {_num(p.get('reconstruction_error'), 1)} | "
+                     f"{_num(p.get('latent_distance'), 2)} | {_num(p.get('cpa_accuracy'), 1)} |")
+    lines += ["", "Pearson r of CPA accuracy against each measure (paper: reconstruction error -0.43, latent distance -0.67):", ""]
+    for measure in SIMILARITY_MEASURES:
+        value = pearson.get(measure)
+        value = value.get("r", value) if isinstance(value, dict) else value
+        lines.append(f"- {measure}: {value if isinstance(value, str) else _num(value, 3)}")
+    return "\n".join(lines) + "\n"
+
+
+def similarity_plot(rows: list[dict], path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = [r for r in rows if r.get("applicable", True) and r.get("cpa_accuracy") is not None and "pair" in r]
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4))
+    for ax, measure in zip(axes, ("reconstruction_error", "latent_distance")):
+        ax.scatter([r[measure] for r in pairs], [100 * r["cpa_accuracy"] for r in pairs])
+        for r in pairs:
+            ax.annotate(r["pair"], (r[measure], 100 * r["cpa_accuracy"]), fontsize=6)
+        ax.set_xlabel(measure)
+        ax.set_ylabel("CPA accuracy (%)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def write_report(study: Study, rows: list[dict], paper: dict, budget: str, out_dir) -> list:
     """reports/studies/<study>.{md,json,png}."""
     from pathlib import Path
@@ -267,7 +333,11 @@ def write_report(study: Study, rows: list[dict], paper: dict, budget: str, out_d
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     md, js, png = (out_dir / f"{study.name}{ext}" for ext in (".md", ".json", ".png"))
-    md.write_text(markdown(study, rows, paper, budget))
+    if study.name == "task-similarity":
+        md.write_text(similarity_markdown(study, rows))
+        similarity_plot(rows, png)
+    else:
+        md.write_text(markdown(study, rows, paper, budget))
+        plot(study, rows, png)
     js.write_text(json.dumps({"study": study.name, "axis": study.axis, "rows": rows}, indent=2))
-    plot(study, rows, png)
     return [md, js, png]

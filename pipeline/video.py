@@ -1,8 +1,10 @@
-"""Off-screen rollout videos of one seed's deterministic policy.
+"""Off-screen rollout videos of one seed's deterministic policy, on Meta-World or Robomimic tasks.
 
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when the first renderer is created, so it is set
 here, right before rendering, and nowhere else: ``osmesa`` (software, needs the system package
 ``libosmesa6``) on CPU, ``egl`` (``libegl1``) with CUDA. A value the user already exported wins.
+Meta-World renders through gymnasium (camera ``video.camera``), Robomimic through
+:class:`pipeline.envs.robomimic.OffscreenRenderer` (camera ``video.robomimic_camera``).
 """
 
 from __future__ import annotations
@@ -14,8 +16,8 @@ import numpy as np
 from PIL import Image
 
 from pipeline.config import VideoConfig
-from pipeline.envs.metaworld import MetaWorldEnv
-from pipeline.evaluate import BatchPolicy
+from pipeline.envs.robomimic import is_robomimic_task
+from pipeline.evaluate import BatchPolicy, EnvPool
 
 
 def select_backend(cfg: VideoConfig) -> str:
@@ -29,12 +31,11 @@ def select_backend(cfg: VideoConfig) -> str:
 def rollout_frames(policy: BatchPolicy, seed_index: int, num_seeds: int, task: str, env_seed: int, episode_length: int, cfg: VideoConfig) -> tuple[list[np.ndarray], list[bool]]:
     """Frames of ``cfg.episodes`` episodes (each ends 10 frames after its first success)."""
     os.environ.setdefault("MUJOCO_GL", select_backend(cfg))
-    env = MetaWorldEnv(task, seed=env_seed, max_steps=episode_length)
-    frames, successes = [], []
+    pool = EnvPool(task, 1, episode_length)  # its start() reseeds either suite's env like the evaluation
+    env, frames, successes = pool.envs[0], [], []
     try:
         for k in range(cfg.episodes):
-            env.env.seed(env_seed + k)
-            obs, done, succeeded, tail = env.reset(), False, False, 10 * cfg.frame_every
+            obs, done, succeeded, tail = pool.start(0, env_seed + k), False, False, 10 * cfg.frame_every
             t = 0
             while not done and tail > 0:
                 batch = np.zeros((num_seeds, 1, obs.shape[0]), dtype=np.float32)
@@ -44,11 +45,17 @@ def rollout_frames(policy: BatchPolicy, seed_index: int, num_seeds: int, task: s
                 succeeded |= step.success
                 tail -= succeeded
                 if t % cfg.frame_every == 0:
-                    frames.append(_resize(env.render(camera=cfg.camera), cfg.size))
+                    frames.append(_frame(env, task, cfg))
             successes.append(bool(succeeded))
     finally:
-        env.close()
+        pool.close()
     return frames, successes
+
+
+def _frame(env, task: str, cfg: VideoConfig) -> np.ndarray:
+    if is_robomimic_task(task):
+        return env.render(camera=cfg.robomimic_camera, size=cfg.size)
+    return _resize(env.render(camera=cfg.camera), cfg.size)
 
 
 def _resize(frame: np.ndarray, size: int) -> np.ndarray:

@@ -5,9 +5,11 @@ profile: paper
 seed: 0
 device: auto            # auto = CUDA when present, else CPU
 
-# DVC matrix axes (flat lists of Meta-World v3 task names)
-sources: [button-press, faucet-close]
-targets: [window-open, door-close, drawer-open, sweep-into]
+# DVC matrix axes (flat lists of Meta-World v3 and Robomimic task names). The labels matrix crosses
+# every source with every target: the 8 cross-suite pairs (square-mh -> Meta-World, Meta-World ->
+# can-mh/lift-mh) write an empty label set marked "not applicable" (stages/labels.py) and no run uses them
+sources: [button-press, faucet-close, square-mh]
+targets: [window-open, door-close, drawer-open, sweep-into, can-mh, lift-mh]
 
 source:                 # source@<task>: the paper's M=4 trajectories of H=50 steps
   num_trajectories: 4   # M
@@ -54,7 +56,7 @@ target:                 # target@<task>
     checkpoint_every: 5000  # data/target/.<task>.pebble-ckpt/, removed once the store is written
     cpu_threads: 0      # torch's default (paper scale is meant for a GPU or a many-core machine)
 
-robomimic:              # Robomimic tasks (<lift|can|square>-<mh|ph> in sources/targets; issue 7). Paper pairs: square-mh -> can-mh, lift-mh (add them to sources/targets)
+robomimic:              # Robomimic tasks (<lift|can|square>-<mh|ph> in sources/targets; issue 7). Paper pairs: square-mh -> can-mh, lift-mh (in sources/targets above)
   collector: scripted_mh  # scripted_mh (generated MH-like demos, also written to data/robomimic/<task>.hdf5) | robomimic_hdf5 (real files)
   horizons: {lift: 400, can: 500, square: 800}   # max steps per demo/episode (Square's worse operators need ~700)
   demos_per_operator: 50 # Robomimic MH: 50 per operator, 2 operators per level
@@ -173,6 +175,7 @@ video:                  # reports/videos/<run>.gif of the final policy (needs li
   frame_every: 4
   size: 240
   camera: corner
+  robomimic_camera: agentview  # robosuite camera for Robomimic tasks (Robomimic's own datasets use it too)
   fps: 15
   format: gif           # mp4 needs imageio-ffmpeg
   backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa
@@ -212,7 +215,27 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
 control:                # control@<target>: IQL on a constant reward, the no-preference baseline
   seeds: 5
 
-# Runs: the eight Meta-World pairs of Table 1 (Robomimic pairs and IPL join with issues 7 and 8).
+similarity:             # similarity: task similarity of every source x target pair (paper App. F.1, `pearl similarity`)
+  max_transitions: 100000  # (s, a, s') transitions subsampled per task
+  holdout_fraction: 0.2 # source transitions kept out of the RBM: the JSD's reference error distribution
+  std_floor: 0.01       # per-channel std floor when standardising (constant channels, e.g. a fixed goal)
+  jsd_bins: 30          # shared histogram bins over log reconstruction errors
+  rbm:                  # Gaussian-Bernoulli RBM on the source's standardised (s, a, s') (Ammar et al. 2014), CD-k
+    hidden: 32
+    cd_k: 1
+    steps: 5000
+    batch_size: 64
+    lr: 1.0e-3          # Adam on the CD free-energy gap
+  vae:                  # per-task VAE on standardised (s, a); latent distance under the source's VAE
+    latent_dim: 8
+    hidden: 64
+    steps: 5000
+    batch_size: 128
+    lr: 1.0e-3
+    beta: 1.0           # weight of the KL term
+  threads: 1            # torch CPU threads (0 = all)
+
+# Runs: the eight Meta-World and two Robomimic pairs of Table 1 (IPL runs in ipl_runs below).
 runs:
   button-press-window-open-scripted-pt: {source: button-press, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
   button-press-window-open-scripted-pt_semi: {source: button-press, target: window-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
@@ -254,8 +277,21 @@ runs:
   faucet-close-sweep-into-similarity-pt: {source: faucet-close, target: sweep-into, labels: similarity, reward: pt, policy: iql, seeds: 5}
   faucet-close-sweep-into-cpa-pt: {source: faucet-close, target: sweep-into, labels: cpa, reward: pt, policy: iql, seeds: 5}
   faucet-close-sweep-into-cpa-rpt: {source: faucet-close, target: sweep-into, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  # Robomimic (issue 7): IQL with iql.robomimic (temperature 0.5, dropout 0.1), 500 labels, H=100.
+  # PT+Sim square-mh -> lift-mh is not a run: its label set is "not applicable" (observation dims
+  # 53 vs 49, the paper's footnote), so no reward model can train on it. Square and Can both have 53
+  # dims, so PT+Sim square-mh -> can-mh is defined and runs here (the paper's table shows "-" there).
+  square-mh-can-mh-scripted-pt: {source: square-mh, target: can-mh, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  square-mh-can-mh-scripted-pt_semi: {source: square-mh, target: can-mh, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  square-mh-can-mh-similarity-pt: {source: square-mh, target: can-mh, labels: similarity, reward: pt, policy: iql, seeds: 5}
+  square-mh-can-mh-cpa-pt: {source: square-mh, target: can-mh, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  square-mh-can-mh-cpa-rpt: {source: square-mh, target: can-mh, labels: cpa, reward: rpt, policy: iql, seeds: 5}
+  square-mh-lift-mh-scripted-pt: {source: square-mh, target: lift-mh, labels: scripted, reward: pt, policy: iql, seeds: 5}
+  square-mh-lift-mh-scripted-pt_semi: {source: square-mh, target: lift-mh, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
+  square-mh-lift-mh-cpa-pt: {source: square-mh, target: lift-mh, labels: cpa, reward: pt, policy: iql, seeds: 5}
+  square-mh-lift-mh-cpa-rpt: {source: square-mh, target: lift-mh, labels: cpa, reward: rpt, policy: iql, seeds: 5}
 
-# IPL runs (ipl@<run>): IPL (scripted labels) and IPL+CPA for every Meta-World pair of Table 1.
+# IPL runs (ipl@<run>): IPL (scripted labels) and IPL+CPA for every pair of Table 1.
 ipl_runs:
   button-press-window-open-scripted-ipl: {source: button-press, target: window-open, labels: scripted, reward: none, policy: ipl, seeds: 5}
   button-press-window-open-cpa-ipl: {source: button-press, target: window-open, labels: cpa, reward: none, policy: ipl, seeds: 5}
@@ -273,3 +309,7 @@ ipl_runs:
   faucet-close-drawer-open-cpa-ipl: {source: faucet-close, target: drawer-open, labels: cpa, reward: none, policy: ipl, seeds: 5}
   faucet-close-sweep-into-scripted-ipl: {source: faucet-close, target: sweep-into, labels: scripted, reward: none, policy: ipl, seeds: 5}
   faucet-close-sweep-into-cpa-ipl: {source: faucet-close, target: sweep-into, labels: cpa, reward: none, policy: ipl, seeds: 5}
+  square-mh-can-mh-scripted-ipl: {source: square-mh, target: can-mh, labels: scripted, reward: none, policy: ipl, seeds: 5}
+  square-mh-can-mh-cpa-ipl: {source: square-mh, target: can-mh, labels: cpa, reward: none, policy: ipl, seeds: 5}
+  square-mh-lift-mh-scripted-ipl: {source: square-mh, target: lift-mh, labels: scripted, reward: none, policy: ipl, seeds: 5}
+  square-mh-lift-mh-cpa-ipl: {source: square-mh, target: lift-mh, labels: cpa, reward: none, policy: ipl, seeds: 5}

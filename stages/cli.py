@@ -11,6 +11,7 @@ from stages.policy import policy
 from stages.profile import profile
 from stages.report import report
 from stages.reward import reward
+from stages.similarity import similarity
 from stages.source import source
 from stages.study import study_app
 from stages.target import target
@@ -30,6 +31,7 @@ app.command()(policy)
 app.command()(ipl)
 app.command()(evaluate)
 app.command()(report)
+app.command()(similarity)
 app.add_typer(study_app, name="study")
 
 if __name__ == "__main__":

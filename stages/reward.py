@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from pipeline.artifacts import read_store
+from pipeline.artifacts import ArtifactError, read_store
 from pipeline.config import resolve_device, to_params
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
@@ -32,6 +32,9 @@ def reward(
         from pipeline.reward import run_reward  # heavy: torch
 
         label_store, target_store = read_store(labels, "labels"), read_store(target, "target")
+        if label_store.attrs.get("applicable", True) is False:
+            raise ArtifactError(f"{labels}: this label set is not applicable ({label_store.attrs.get('reason')}); "
+                                "no reward model can train on it: remove the run from `runs` in params.yaml")
         provenance = {"seed": cfg.seed, "device": cfg.device, "pt": to_params(cfg.pt)}
         if model == "rpt":
             provenance["rpt"] = cfg.rpt.model_dump(mode="json", by_alias=True)

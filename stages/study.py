@@ -11,7 +11,7 @@ from pathlib import Path
 import typer
 
 from pipeline.config import ConfigError, load_config
-from pipeline.studies import STUDIES, Pair, Study, get_study, point_overrides, study_table, write_report, experiments_from_exp_show
+from pipeline.studies import STUDIES, Pair, Study, get_study, point_overrides, similarity_rows, study_table, write_report, experiments_from_exp_show
 from stages.common import PARAMS_OPTION, friendly_errors
 
 study_app = typer.Typer(help="The paper's studies as DVC experiments (queue them, then report them).",
@@ -35,7 +35,9 @@ def _pairs(study: Study, pair: list[str] | None, params: Path) -> tuple[Pair, ..
         if bad:
             raise typer.BadParameter(f"--pair {bad[0]!r}: expected source:target, e.g. faucet-close:window-open")
         return tuple(tuple(p.split(":")) for p in pair)  # type: ignore[return-value]
-    return study.paper_pairs if cfg.profile == "paper" else ((cfg.sources[0], cfg.targets[0]),)
+    if cfg.profile == "paper" or study.all_pairs_in_quick:
+        return study.paper_pairs
+    return ((cfg.sources[0], cfg.targets[0]),)
 
 
 def _dvc(*args: str, capture: bool = False) -> subprocess.CompletedProcess:
@@ -125,7 +127,7 @@ def report_study(
         else:
             rows = json.loads(_dvc("exp", "show", "--json", "--all-commits", capture=True).stdout)
         experiments = experiments_from_exp_show(rows)
-        table = study_table(study, experiments, pairs)
+        table = similarity_rows(experiments, study) if study.name == "task-similarity" else study_table(study, experiments, pairs)
         found = [experiments[study.experiment_name(p)] for p in study.points if study.experiment_name(p) in experiments]
         if not found:
             raise typer.BadParameter(f"no experiment of study {name!r} found; queue it: pearl study queue {name} --start")

@@ -86,7 +86,7 @@ def _keys(data, prefix=""):
 def test_paper_profile_validates_and_matches_structure(repo_root):
     paper = load_config(repo_root / "profiles" / "paper.yaml")
     assert paper.profile == "paper"
-    assert set(paper.sources) == {"button-press", "faucet-close"}
+    assert set(paper.sources) == {"button-press", "faucet-close", "square-mh"}
     quick = yaml.safe_load((repo_root / "profiles" / "quick.yaml").read_text())
     paper_raw = yaml.safe_load((repo_root / "profiles" / "paper.yaml").read_text())
     # maps keyed by run or task names differ between the profiles by design

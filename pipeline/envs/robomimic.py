@@ -12,8 +12,10 @@ pipeline/collect/robomimic_mh.py), never as the task's reward.
 
 from __future__ import annotations
 
+import importlib
 import json
 import logging
+import os
 from dataclasses import dataclass
 from functools import cache
 
@@ -127,8 +129,15 @@ class Step:
 
 @cache
 def _quiet_robosuite() -> None:
+    # robosuite's import forces MUJOCO_GL=egl (its macro MUJOCO_GPU_RENDERING) unless osmesa/glx is
+    # set; it does not render for us, so undo that and leave the choice to the user / pipeline.video
+    user_gl = os.environ.get("MUJOCO_GL")
     import robosuite  # noqa: F401  (its import configures the logger we silence)
 
+    if user_gl is None:
+        os.environ.pop("MUJOCO_GL", None)
+    else:
+        os.environ["MUJOCO_GL"] = user_gl
     logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
     for handler in logging.getLogger("robosuite_logs").handlers:
         handler.setLevel(logging.ERROR)
@@ -153,6 +162,7 @@ class RobomimicEnv:
         self.obs_dim, self.action_dim = obs_dim(task), ACTION_DIM
         self._t = 0
         self.raw: dict = {}
+        self._renderer: OffscreenRenderer | None = None  # made by the first render()
 
     def reseed(self, seed: int) -> None:
         """Make the next reset equal a fresh env of ``seed``. robosuite draws every placement and
@@ -193,8 +203,91 @@ class RobomimicEnv:
         return json.dumps({"env_name": TASKS[self.base], "type": 1, "env_version": robosuite_version(),
                            "env_kwargs": self.kwargs})
 
+    def render(self, camera: str = "agentview", size: int = 240) -> np.ndarray:
+        """Upright RGB frame ``(size, size, 3)`` uint8 from one of the task's cameras. The renderer
+        is made on the first call, so runs without video pay nothing."""
+        if self._renderer is None:
+            self._renderer = OffscreenRenderer()
+        return self._renderer.render(self.env.sim.model._model, self.env.sim.data._data, camera, size)
+
     def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
         self.env.close()
+
+
+class OffscreenRenderer:
+    """MuJoCo off-screen rendering of a robosuite sim, without robosuite's renderer (that one picks
+    its GL backend once, at import). The backend is ``MUJOCO_GL`` at the first render: ``osmesa``
+    (CPU) or ``egl`` (GPU), else see :func:`gl_context_class`. robosuite builds a new model at
+    every reset (hard reset), so the scene and render context follow the model object."""
+
+    def __init__(self):
+        self._gl = None
+        self._gl_size = 0
+        self._model = None
+        self._scene = self._context = None
+
+    def _prepare(self, model, size: int) -> None:
+        import mujoco
+
+        if self._context is not None:  # freed in the GL context that made it
+            self._gl.make_current()
+            self._context.free()
+        if self._gl is None or size > self._gl_size:
+            if self._gl is not None:
+                self._gl.free()
+            self._gl, self._gl_size = gl_context_class()(size, size), size
+        self._gl.make_current()
+        # the offscreen framebuffer defaults to 640 x 480: make room for the frame
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        self._scene = mujoco.MjvScene(model, maxgeom=10_000)
+        self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
+        self._model = model
+
+    def render(self, model, data, camera: str, size: int) -> np.ndarray:
+        import mujoco
+
+        if model is not self._model or size > self._gl_size:
+            self._prepare(model, size)
+        self._gl.make_current()
+        cam = mujoco.MjvCamera()
+        cam.type, cam.fixedcamid = mujoco.mjtCamera.mjCAMERA_FIXED, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if cam.fixedcamid < 0:
+            names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
+            raise ValueError(f"no camera {camera!r} in this robosuite task; cameras: {', '.join(names)}")
+        option = mujoco.MjvOption()
+        option.geomgroup[0] = 0  # collision meshes, hidden as robosuite's renderer does (group 1 = visual)
+        mujoco.mjv_updateScene(model, data, option, None, cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene)
+        rect = mujoco.MjrRect(0, 0, size, size)
+        mujoco.mjr_render(rect, self._scene, self._context)
+        frame = np.empty((size, size, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(frame, None, rect, self._context)
+        return np.flipud(frame).copy()  # OpenGL rows start at the bottom
+
+    def close(self) -> None:
+        if self._context is not None:
+            self._gl.make_current()
+            self._context.free()
+        if self._gl is not None:
+            self._gl.free()
+        self._gl = self._model = self._scene = self._context = None
+
+
+def gl_context_class():
+    """MuJoCo's GL context class for ``MUJOCO_GL`` as it is now (``mujoco.gl_context`` froze its
+    choice when mujoco was first imported, often before anyone set the variable). Unset on a
+    machine without a display: osmesa, which always works."""
+    backend = os.environ.get("MUJOCO_GL", "").lower().strip() or ("" if os.environ.get("DISPLAY") else "osmesa")
+    if backend in ("osmesa", "egl"):
+        return importlib.import_module(f"mujoco.{backend}").GLContext
+    from mujoco import gl_context
+
+    if gl_context.GLContext is None:
+        raise RuntimeError(f"MUJOCO_GL={backend!r} disables rendering; set it to osmesa (CPU) or egl (GPU)")
+    return gl_context.GLContext
 
 
 def robosuite_version() -> str:
