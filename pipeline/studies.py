@@ -19,8 +19,17 @@ from dataclasses import dataclass, field
 
 Pair = tuple[str, str]
 
-# 3000 IQL steps, 10 final and 5 curve episodes per seed, no video: ~2 min per run on 2 cores
-QUICK_BUDGET = ("iql.steps=3000", "iql.eval_interval=3000", "eval.episodes=10", "eval.curve_episodes=5", "video.enabled=false")
+# at most 3000 IQL steps, 10 final and 5 curve episodes per seed, no video: ~2 min per run on 2 cores
+QUICK_BUDGET = {"iql.steps": 3000, "eval.episodes": 10, "eval.curve_episodes": 5}
+
+
+def quick_budget(cfg) -> list[str]:
+    """The quick study budget as overrides; it only ever lowers what the profile asks for."""
+    steps = min(cfg.iql.steps, QUICK_BUDGET["iql.steps"])
+    return [f"iql.steps={steps}", f"iql.eval_interval={min(cfg.iql.eval_interval, steps)}",
+            f"eval.episodes={min(cfg.eval.episodes, QUICK_BUDGET['eval.episodes'])}",
+            f"eval.curve_episodes={min(cfg.eval.curve_episodes, QUICK_BUDGET['eval.curve_episodes'])}",
+            "video.enabled=false"]
 
 
 @dataclass(frozen=True)
@@ -65,7 +74,8 @@ class Study:
     all_pairs_in_quick: bool = False  # the quick profile runs the paper's pairs too (cheap studies)
 
     def experiment_name(self, point: Point) -> str:
-        text = str(point.value).replace(".", "p").replace("-", "m")
+        value = point.value  # git ref names: 0.1 -> 0p1
+        text = str(value).replace(".", "p").replace("-", "m") if isinstance(value, (int, float)) else str(value)
         return f"{self.name}-{text}"
 
     def label_methods(self, point: Point) -> list[str]:
@@ -135,7 +145,7 @@ def hydra_dict(mapping: dict) -> str:
     return "{" + ", ".join(f"{k}: {value(v)}" for k, v in mapping.items()) + "}"
 
 
-def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: int, quick: bool) -> list[str]:
+def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: int, cfg) -> list[str]:
     """The -S overrides of one experiment: its pairs, label sets, runs, axis value and budget."""
     runs = {cell.run_name(pair): {"source": pair[0], "target": pair[1], "labels": cell.labels, "reward": cell.reward,
                                   "policy": "iql", "seeds": seeds}
@@ -145,7 +155,7 @@ def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: 
     overrides = [f"sources=[{', '.join(sources)}]", f"targets=[{', '.join(targets)}]",
                  f"labels.methods=[{', '.join(study.label_methods(point))}]",
                  "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}", *point.overrides, *study.extra_overrides]
-    return overrides + list(QUICK_BUDGET if quick else ())
+    return overrides + (quick_budget(cfg) if cfg.profile == "quick" else [])
 
 
 # ---- the report -----------------------------------------------------------------------------------

@@ -88,11 +88,11 @@ def queue(
     with friendly_errors():
         study = _study(name)
         pairs = _pairs(study, pair, params)
-        quick = load_config(params).profile == "quick"
+        cfg = load_config(params)
         done = set() if dry_run else existing_experiments()
         for point in study.points:
             exp = study.experiment_name(point)
-            overrides = point_overrides(study, point, pairs, seeds, quick)
+            overrides = point_overrides(study, point, pairs, seeds, cfg)
             _check_overrides(params, overrides, exp)
             command = ["exp", "run", "--queue", "--name", exp] + [arg for o in overrides for arg in ("-S", o)]
             if dry_run:
@@ -140,7 +140,7 @@ def report_study(
 def budget_line(params: dict) -> str:
     """The budget the experiments ran with, read from their own params."""
     runs = params.get("runs") or {}
-    seeds = sorted({r.get("seeds") for r in runs.values()})
+    seeds = "/".join(str(s) for s in sorted({r.get("seeds") for r in runs.values()})) or "?"
     iql, evaluation = params.get("iql", {}), params.get("eval", {})
     return (f"Budget ({params.get('profile', '?')} profile): {seeds} seeds per run, {iql.get('steps')} IQL steps, "
             f"{evaluation.get('episodes')} evaluation episodes per seed, {params.get('labels', {}).get('num_labels')} labels.")

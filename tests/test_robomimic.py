@@ -146,3 +146,22 @@ def test_square_operator_and_source(tmp_path):
     # proficiency teacher: both demos beat the random trajectory
     assert store["returns"][:2].min() > store["returns"][2] + 90
     assert store["label"][1:].tolist() == [0.0, 0.0] and store["label"][0] in (0.0, 0.5)  # best first
+
+
+def test_square_grasp_closes_across_the_handle():
+    from pipeline.collect.robomimic_mh import YAW_RANGE, _square_yaws
+
+    for nut_yaw in np.linspace(-np.pi, np.pi, 25):
+        grasp, place = _square_yaws(float(nut_yaw))
+        assert YAW_RANGE[0] <= grasp <= YAW_RANGE[1] and YAW_RANGE[0] <= place <= YAW_RANGE[1]
+        # the fingers close along the gripper's x axis: across the handle, never along it (a finger
+        # inside the nut's hole lands on the peg's top and jams the nut there)
+        assert np.isclose((grasp - nut_yaw - np.pi / 2 + 0.1) % np.pi, 0.1)
+        final_nut = (nut_yaw + place - grasp) % (2 * np.pi)  # handle back or sideways, never away
+        assert min(abs(final_nut - a) for a in (np.pi / 2, np.pi, 3 * np.pi / 2)) < 1e-6
+
+
+def test_square_better_operators_insert_the_nut():
+    """One demo of each better Square operator succeeds, within ~200 steps (~5 s)."""
+    demos, _ = generate_demos("square-mh", demos_per_operator=1, horizon=250, seed=0, levels=("better",))
+    assert [bool(d.success.any()) for d in demos] == [True, True]

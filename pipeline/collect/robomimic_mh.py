@@ -3,8 +3,11 @@
 Robomimic's MH data come from 6 operators, 2 per proficiency level (better, okay, worse), 50
 demonstrations each. Robomimic's files cannot be downloaded here, so scripted waypoint
 demonstrators stand in for the humans. They read the simulator's object poses and drive the OSC
-pose controller through reach, grasp, lift, carry and place (Square: align the nut's yaw with the
-peg, Can/Square: open and retreat, which robosuite's success check requires). A level sets how
+pose controller through reach, grasp, lift, carry and place (Square: grasp across the handle,
+align the nut's yaw and hole with the peg, lower it slowly while servoing the hole over the peg and
+lift and re-align if it jams on the top; Can/Square: open and retreat, which robosuite's success
+check requires). Fine motions (Square's grasp and insertion) are done with care at every level: no
+detours, damped noise; the levels differ in the free motions and in pauses. A level sets how
 well an operator moves: slower gains, more (temporally correlated) action noise, hesitations
 (pauses), detours (a random waypoint offset) and fumbles (letting go, then retrying). Two
 operators of a level differ in style (approach height, straight-line vs. lift-then-move paths).
@@ -81,7 +84,7 @@ def _wrap(angle: float) -> float:
 
 
 def _down_rotation(yaw: float) -> np.ndarray:
-    """Gripper pointing down whose x axis points along ``yaw`` (fingers close across it)."""
+    """Gripper pointing down whose x axis points along ``yaw`` (the fingers close along it)."""
     c, s = np.cos(yaw), np.sin(yaw)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return rz @ np.diag([1.0, -1.0, -1.0])
@@ -98,6 +101,10 @@ def _axis_angle(rot: np.ndarray) -> np.ndarray:
         axis = np.sqrt(np.clip((np.diag(rot) + 1) / 2, 0, None))
         return axis * angle
     return axis / norm * angle
+
+
+PEG_TOP = 0.95  # z of the square peg's top face (pegs_arena.xml: centre 0.85, half height 0.1)
+HANDLE_GRASP_OUT = 0.008  # metres; the handle reaches 0.025 beyond its site
 
 
 class Scene:
@@ -136,6 +143,13 @@ class Scene:
     def handle_pos(self) -> np.ndarray:
         return np.array(self.sim.data.site_xpos[self.handle_site])
 
+    def grasp_pos(self) -> np.ndarray:
+        """Where the fingers take the nut: on the handle, ``HANDLE_GRASP_OUT`` beyond its site (away
+        from the ring), so that no finger lands on the ring's corner or, at the peg, on the peg."""
+        out = self.handle_pos() - self.object_pos()
+        out[2] = 0.0
+        return self.handle_pos() + HANDLE_GRASP_OUT * out / max(np.linalg.norm(out), 1e-9)
+
     def peg_pos(self) -> np.ndarray:
         return np.array(self.sim.data.body_xpos[self.peg_body])
 
@@ -155,8 +169,10 @@ class Scene:
 @dataclass
 class Waypoint:
     """Go to ``pos`` (a callable of the scene, re-evaluated every step: closed loop) with the gripper
-    command ``grip``; done when within ``tol`` metres (and ``yaw_tol`` rad) or after ``max_steps``;
-    then hold ``settle`` more steps."""
+    command ``grip``; done when within ``tol`` metres (and ``yaw_tol`` rad), or when ``until`` (a
+    predicate of the scene) holds if given, or after ``max_steps`` (then go back to the waypoint
+    named ``fallback`` if given: a retry); then hold ``settle`` more steps. ``precise`` marks fine
+    motions: no detours and damped noise (operators of every level take care there)."""
 
     name: str
     pos: object
@@ -167,6 +183,12 @@ class Waypoint:
     settle: int = 0
     max_steps: int = 150
     speed: float = 1.0  # multiplies the operator's speed cap
+    until: object = None
+    fallback: str | None = None
+    precise: bool = False
+
+
+PRECISE_NOISE = 0.35  # noise factor of precise waypoints
 
 
 def _plan(scene: Scene, style: OperatorStyle, rng: np.random.Generator) -> list[Waypoint]:
@@ -224,14 +246,16 @@ YAW_RANGE = (-0.4, 4.6)
 def _square_yaws(nut_yaw: float) -> tuple[float, float]:
     """Gripper yaw at the grasp and at the peg (continuous, inside ``YAW_RANGE``).
 
-    The fingers close across the handle from either side (gripper yaw = nut yaw + k pi); at the peg
+    The fingers (which close along the gripper's x axis) close across the handle from either side
+    (gripper yaw = nut yaw + pi/2 + k pi): closing along it would put one finger inside the nut's
+    hole, where it lands on the peg's top and jams the nut there. At the peg
     the handle must point back towards the robot or sideways (the Panda cannot hold the nut with
     the handle pointing away), i.e. nut yaw pi, pi/2 or -pi/2 (the peg is square). Choose the
     combination closest to the home yaw with the smallest turn.
     """
     best = None
     for k in range(-2, 4):
-        grasp = nut_yaw + k * np.pi
+        grasp = nut_yaw + np.pi / 2 + k * np.pi
         if not YAW_RANGE[0] <= grasp <= YAW_RANGE[1]:
             continue
         for final_nut in (np.pi, np.pi / 2, -np.pi / 2):
@@ -251,7 +275,7 @@ def _quarter_wrap(angle: float) -> float:
 
 
 def _plan_square(scene: Scene, style: OperatorStyle, rng: np.random.Generator) -> list[Waypoint]:
-    handle = Scene.handle_pos
+    handle = Scene.grasp_pos
     nut_yaw0 = scene.object_yaw()
     grasp_yaw, place_yaw = _square_yaws(nut_yaw0)
     nut_goal = nut_yaw0 + place_yaw - grasp_yaw
@@ -266,18 +290,32 @@ def _plan_square(scene: Scene, style: OperatorStyle, rng: np.random.Generator) -
             return np.array([*(s.eef_pos()[:2] + offset), z])
         return target
 
-    def lowered(s):
-        return np.array([*over_peg(0.0)(s)[:2], s.eef_pos()[2] - (s.object_pos()[2] - 0.83)])
+    def lowered(nut_z):  # the gripper's height that puts the nut's centre at ``nut_z``
+        return lambda s: np.array([*over_peg(0.0)(s)[:2], s.eef_pos()[2] - (s.object_pos()[2] - nut_z)])
+
+    def nut_inserted(s):  # the nut's ring is around the peg, below its top
+        return s.object_pos()[2] < PEG_TOP - 0.015
+
+    lift_xy = []  # lift straight up from where the grasp was (noise must not walk it away)
+
+    def lift(s):
+        if not lift_xy:
+            lift_xy.append(s.eef_pos()[:2])
+        return np.array([*lift_xy[0], carry_z])
 
     return [
         Waypoint("reach", _above(handle, style.approach_height), OPEN, yaw=lambda s: grasp_yaw, tol=0.012),
-        Waypoint("descend", _above(handle, 0.0), OPEN, yaw=lambda s: grasp_yaw, tol=0.008, max_steps=60),
-        Waypoint("grasp", _above(handle, 0.0), CLOSED, yaw=lambda s: grasp_yaw, tol=1.0, settle=8),
-        Waypoint("lift", lambda s: np.array([*s.eef_pos()[:2], carry_z]), CLOSED, yaw=lambda s: grasp_yaw, tol=0.03),
+        Waypoint("descend", _above(handle, 0.0), OPEN, yaw=lambda s: grasp_yaw, tol=0.008, max_steps=60,
+                 precise=True),
+        Waypoint("grasp", _above(handle, 0.0), CLOSED, yaw=lambda s: grasp_yaw, tol=1.0, settle=8, precise=True),
+        Waypoint("lift", lift, CLOSED, yaw=lambda s: grasp_yaw, tol=0.03),
         Waypoint("carry", over_peg(carry_z), CLOSED, yaw=lambda s: place_yaw, tol=0.006, yaw_tol=0.04),
-        Waypoint("align", over_peg(0.99), CLOSED, yaw=fit_yaw, tol=0.003, yaw_tol=0.03, max_steps=80),
-        Waypoint("lower", lowered, CLOSED, yaw=fit_yaw, tol=0.01, max_steps=60),
-        Waypoint("release", lambda s: s.eef_pos(), OPEN, tol=1.0, settle=12),
+        Waypoint("align", over_peg(0.99), CLOSED, yaw=fit_yaw, tol=0.003, yaw_tol=0.03, max_steps=80, precise=True),
+        # slowly onto the peg, servoing the nut's hole over it; jammed on the top: lift and re-align
+        Waypoint("insert", lowered(0.83), CLOSED, yaw=fit_yaw, until=nut_inserted, max_steps=50, speed=0.35,
+                 fallback="align", precise=True),
+        Waypoint("lower", lowered(0.83), CLOSED, yaw=fit_yaw, tol=0.01, max_steps=60, precise=True),
+        Waypoint("release", lambda s: s.eef_pos(), OPEN, tol=1.0, settle=12, precise=True),
         # straight up and slowly: fast fingers drag the handle and tip the nut off the peg
         Waypoint("retreat", lambda s: np.array([*s.eef_pos()[:2], 1.0]), OPEN, tol=0.02, speed=0.3),
     ]
@@ -313,6 +351,9 @@ class ScriptedOperator:
         self._maybe_detour()
 
     def _maybe_detour(self) -> None:
+        if self.index < len(self.plan) and self.plan[self.index].precise:
+            self.detour = None
+            return
         if self.style.detour_prob and self.rng.random() < self.style.detour_prob:
             self.detour = self.rng.uniform(-1, 1, 3) * self.style.detour_size * np.array([1.0, 1.0, 0.5])
             self.detour[2] = abs(self.detour[2])  # never push down into the table
@@ -360,6 +401,8 @@ class ScriptedOperator:
         # Ornstein-Uhlenbeck noise: humans drift, they do not jitter independently every step
         self.noise = 0.8 * self.noise + self.rng.normal(0.0, self.style.noise_std * 0.6, 7)
         noisy = action.copy()
+        if self.index < len(self.plan) and self.plan[self.index].precise:
+            scale *= PRECISE_NOISE
         noisy[:6] += scale * self.noise[:6] * np.array([1, 1, 1, 0.3, 0.3, 0.3])
         return np.clip(noisy, -1.0, 1.0).astype(np.float32)
 
@@ -370,24 +413,29 @@ class ScriptedOperator:
             if self.settle_left == 0:
                 self._next()
             return
-        reached = dist < wp.tol and (wp.yaw is None or yaw_err < wp.yaw_tol)
+        if wp.until is not None:
+            reached = bool(wp.until(self.scene))
+        else:
+            reached = dist < wp.tol and (wp.yaw is None or yaw_err < wp.yaw_tol)
         if reached and self.detour is not None:  # detour point reached: now the real waypoint
             self.detour = None
             return
-        if reached or self.steps_here >= wp.max_steps:
+        if not reached and self.steps_here >= wp.max_steps and wp.fallback is not None:
+            self._next(to=[w.name for w in self.plan].index(wp.fallback))
+        elif reached or self.steps_here >= wp.max_steps:
             if wp.settle:
                 self.settle_left = wp.settle
             else:
                 self._next()
 
-    def _next(self) -> None:
-        self.index += 1
+    def _next(self, to: int | None = None) -> None:
+        self.index = self.index + 1 if to is None else to
         self.steps_here, self.settle_left = 0, -1
         self._maybe_detour()
 
     def _check_lost(self) -> None:
         """Carrying but the object is not between the fingers any more: start over."""
-        if self.index >= len(self.plan) or self.plan[self.index].name not in ("lift", "carry", "align"):
+        if self.index >= len(self.plan) or self.plan[self.index].name not in ("lift", "carry", "align", "insert"):
             return
         grip_point = self.scene.handle_pos() if self.scene.base == "square" else self.scene.object_pos()
         if np.linalg.norm(grip_point - self.scene.eef_pos()) > 0.05:

@@ -1,0 +1,106 @@
+"""The paper's studies as DVC experiments: overrides, queueing, `dvc exp show` tables, metrics diff."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import time
+
+import pytest
+import yaml
+from dvc.utils.hydra import apply_overrides
+
+from pipeline.config import load_config
+from pipeline.studies import STUDIES, experiments_from_exp_show, point_overrides, quick_budget, study_table
+from tests.test_dvc_foundation import BIN, copy_repo, run
+from tests.test_e2e import tiny_profile
+
+
+def overridden_config(repo_root, tmp_path, overrides):
+    copy = tmp_path / "params.yaml"
+    shutil.copyfile(repo_root / "params.yaml", copy)
+    apply_overrides(str(copy), overrides)
+    return load_config(copy)
+
+
+def stdout_of(cmd, cwd) -> str:
+    env = {**os.environ, "PATH": f"{BIN}{os.pathsep}{os.environ['PATH']}"}
+    return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, check=True).stdout
+
+
+@pytest.mark.parametrize("name", sorted(STUDIES))
+def test_every_study_point_is_a_valid_experiment_with_only_the_study_runs(repo_root, tmp_path, name):
+    study, base = STUDIES[name], load_config(repo_root / "params.yaml")
+    pairs = study.paper_pairs if study.all_pairs_in_quick else (("faucet-close", "window-open"),)
+    for point in study.points:
+        cfg = overridden_config(repo_root, tmp_path, point_overrides(study, point, pairs, 2, base))
+        expected = {cell.run_name(pair) for cell in point.cells for pair in pairs}
+        assert set(cfg.runs) == expected and not cfg.ipl_runs
+        assert set(cfg.labels.methods) == set(study.label_methods(point))
+        assert cfg.iql.steps <= base.iql.steps and not cfg.video.enabled
+        written = yaml.safe_load((tmp_path / "params.yaml").read_text())
+        for override in point.overrides:  # the axis value landed where the study says
+            key, value = override.split("=")
+            node = written
+            for part in key.split("."):
+                node = node[part]
+            assert node == yaml.safe_load(value), override
+
+
+def test_quick_budget_never_raises_a_budget(repo_root, tmp_path):
+    small = overridden_config(repo_root, tmp_path, ["iql.steps=20", "iql.eval_interval=10", "eval.episodes=2"])
+    assert quick_budget(small)[:3] == ["iql.steps=20", "iql.eval_interval=10", "eval.episodes=2"]
+
+
+def test_few_shot_points_compare_rpt_on_mixed_labels_with_pt_on_the_oracle_pairs():
+    study = STUDIES["few-shot"]
+    assert [p.value for p in study.points] == [0, 5, 10, 15, 20]
+    assert [c.labels for c in study.points[0].cells] == ["mixed"]  # PT has no labels at F_oracle = 0
+    assert {(c.labels, c.reward) for c in study.points[2].cells} == {("mixed", "rpt"), ("few_shot_oracle", "pt")}
+
+
+def wait_for_queue(repo, timeout=900):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        status = run(["dvc", "queue", "status"], repo)
+        if not any(word in status for word in ("Queued", "Running")):
+            return status
+        time.sleep(5)
+    raise AssertionError(f"queue still busy after {timeout} s:\n{status}")
+
+
+@pytest.mark.slow
+def test_queue_a_study_then_report_show_and_diff_it(repo_root, tmp_path, monkeypatch):
+    """`pearl study queue` + `dvc queue start` on a tiny profile, then `pearl study report`,
+    `dvc exp show` and `dvc metrics diff` between two of its experiments."""
+    for var, value in (("GIT_AUTHOR_NAME", "t"), ("GIT_AUTHOR_EMAIL", "t@t"), ("GIT_COMMITTER_NAME", "t"), ("GIT_COMMITTER_EMAIL", "t@t")):
+        monkeypatch.setenv(var, value)
+    repo = copy_repo(repo_root, tmp_path / "repo")
+    tiny_profile(repo / "params.yaml")
+    run(["git", "commit", "-qam", "tiny profile"], repo)
+
+    run(["pearl", "study", "queue", "cost-function", "--start", "--jobs", "1"], repo)
+    status = wait_for_queue(repo)
+    assert "Failed" not in status, run(["dvc", "queue", "logs", "cost-function-cosine"], repo)
+
+    shown = json.loads(stdout_of(["dvc", "exp", "show", "--json"], repo))
+    experiments = experiments_from_exp_show(shown)
+    assert {"cost-function-euclidean", "cost-function-cosine"} <= set(experiments)
+    cosine = experiments["cost-function-cosine"]
+    assert cosine["params"]["cpa"]["cost"] == "cosine"
+    assert "reports/eval/faucet-close-window-open-cpa-rpt.json" in cosine["metrics"]
+    rows = study_table(STUDIES["cost-function"], experiments, (("faucet-close", "window-open"),))
+    assert all(0.0 <= r["success_mean"] <= 1.0 and r["label_accuracy"] is not None for r in rows)
+
+    run(["pearl", "study", "report", "cost-function"], repo)
+    table = (repo / "reports/studies/cost-function.md").read_text()
+    assert "cosine" in table and "euclidean" in table and "not run" not in table
+    assert (repo / "reports/studies/cost-function.png").stat().st_size > 0
+
+    diff = json.loads(stdout_of(["dvc", "metrics", "diff", "cost-function-euclidean", "cost-function-cosine", "--json"], repo))
+    labels = diff["reports/labels/faucet-close-window-open-cpa.json"]  # only changed metrics are listed
+    assert labels and all({"old", "new"} <= set(change) for change in labels.values()), labels
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    assert params["cpa"]["cost"] == "euclidean", "queued experiments must leave the workspace's params alone"
