@@ -196,7 +196,7 @@ def cell_metrics(exp: dict, cell: Cell, pair: Pair) -> dict:
     reward = metrics.get(f"reports/rewards/{run}.json", {})
     labels = metrics.get(f"reports/labels/{pair[0]}-{pair[1]}-{cell.labels}.json", {})
     return {"success_mean": evaluation.get("success_mean"), "success_std": evaluation.get("success_std"),
-            "episodes": evaluation.get("episodes_per_seed"), "seeds": len(evaluation.get("seeds") or []) or None,
+            "episodes": evaluation.get("episodes_per_seed"), "seeds": exp["params"].get("runs", {}).get(run, {}).get("seeds"),
             "label_accuracy": labels.get("accuracy"), "num_labels": labels.get("num_labels"),
             "reward_oracle_accuracy": reward.get("oracle_accuracy_all_pairs"),
             "reward_return_pearson": reward.get("return_pearson")}

@@ -165,3 +165,15 @@ def test_square_better_operators_insert_the_nut():
     """One demo of each better Square operator succeeds, within ~200 steps (~5 s)."""
     demos, _ = generate_demos("square-mh", demos_per_operator=1, horizon=250, seed=0, levels=("better",))
     assert [bool(d.success.any()) for d in demos] == [True, True]
+
+
+def test_can_better_operators_place_the_can_clear_of_the_dividers():
+    """One demo of each better Can operator succeeds within ~150 steps (~5 s); the can stands in its
+    bin quadrant (x > 0.1, y > 0.28), clear of the dividers on which it used to land (above the
+    success height) when the drop point was at (0.13, 0.32)."""
+    demos, _ = generate_demos("can-mh", demos_per_operator=1, horizon=200, seed=0, levels=("better",))
+    assert [bool(d.success.any()) for d in demos] == [True, True]
+    for demo in demos:
+        can = demo.obs["object"][-1][:3]
+        assert can[0] > 0.1 + 0.033 and can[1] > 0.28 + 0.033 and can[2] < 0.9
+        assert len(demo) < 180

@@ -6,11 +6,12 @@ demonstrators stand in for the humans. They read the simulator's object poses an
 pose controller through reach, grasp, lift, carry and place (Square: grasp across the handle,
 align the nut's yaw and hole with the peg, lower it slowly while servoing the hole over the peg and
 lift and re-align if it jams on the top; Can/Square: open and retreat, which robosuite's success
-check requires). Fine motions (Square's grasp and insertion) are done with care at every level: no
-detours, damped noise; the levels differ in the free motions and in pauses. A level sets how
-well an operator moves: slower gains, more (temporally correlated) action noise, hesitations
-(pauses), detours (a random waypoint offset) and fumbles (letting go, then retrying). Two
-operators of a level differ in style (approach height, straight-line vs. lift-then-move paths).
+check requires). Fine motions (the grasps, Square's insertion, Can's lowering and release) are done
+with care at every level: no detours, damped noise; the levels differ in the free motions and in
+pauses. A level sets how well an operator moves: slower gains, more (temporally correlated) action
+noise, hesitations (pauses), detours (a random waypoint offset) and fumbles (letting go, then
+retrying). Two operators of a level differ in style (approach height, straight-line vs.
+lift-then-move paths).
 
 The demonstrations are written in Robomimic's hdf5 layout (see pipeline/collect/robomimic_hdf5.py)
 and the target store is built from that file by the same importer that reads real files.
@@ -186,6 +187,7 @@ class Waypoint:
     until: object = None
     fallback: str | None = None
     precise: bool = False
+    detour_tol: float | None = None  # a detour point counts as reached within this (default ``tol``)
 
 
 PRECISE_NOISE = 0.35  # noise factor of precise waypoints
@@ -212,27 +214,43 @@ def _plan_lift(scene: Scene, style: OperatorStyle, rng: np.random.Generator) -> 
     ]
 
 
-# the Panda cannot reach the can's nominal drop point; aim at the near corner of its bin quadrant
-CAN_DROP = np.array([0.13, 0.32])
+# the Panda cannot reach the can's nominal drop point (0.1975, 0.4025); aim at the near corner of its
+# bin quadrant (x > 0.1, y > 0.28), far enough from the dividers there that the can (radius ~3.3 cm)
+# does not land on one of them (at (0.13, 0.32) it sometimes stood on them, above the success height)
+CAN_DROP = np.array([0.16, 0.35])
 
 
 def _plan_can(scene: Scene, style: OperatorStyle, rng: np.random.Generator) -> list[Waypoint]:
     can = Scene.object_pos
     carry_z = 1.05
     drop = CAN_DROP + rng.uniform(-0.015, 0.015, 2)
+    lift_xy = []  # lift straight up from where the grasp was (noise and pauses must not walk it away)
+
+    def lift(s):
+        if not lift_xy:
+            lift_xy.append(s.eef_pos()[:2])
+        return np.array([*lift_xy[0], carry_z])
+
+    def around_can(s):  # centred, fingers low enough; the fingers touch the table before the centre
+        offset = s.eef_pos() - s.object_pos()
+        return np.linalg.norm(offset[:2]) < 0.012 and offset[2] < 0.015
+
     plan = [
-        Waypoint("reach", _above(can, style.approach_height), OPEN, yaw=lambda s: HOME_YAW, tol=0.015),
-        Waypoint("descend", _above(can, 0.0), OPEN, yaw=lambda s: HOME_YAW, tol=0.008),
-        Waypoint("grasp", _above(can, 0.0), CLOSED, yaw=lambda s: HOME_YAW, tol=1.0, settle=8),
-        Waypoint("lift", lambda s: np.array([*s.eef_pos()[:2], carry_z]), CLOSED, tol=0.03),
+        Waypoint("reach", _above(can, style.approach_height), OPEN, yaw=lambda s: HOME_YAW, tol=0.02,
+                 detour_tol=0.04),
+        Waypoint("descend", _above(can, 0.0), OPEN, yaw=lambda s: HOME_YAW, until=around_can, max_steps=60,
+                 precise=True),
+        Waypoint("grasp", _above(can, 0.0), CLOSED, yaw=lambda s: HOME_YAW, tol=1.0, settle=8, precise=True),
+        Waypoint("lift", lift, CLOSED, tol=0.03, detour_tol=0.04),
     ]
     if not style.lift_first:
         plan.pop()  # this operator lifts and carries in one diagonal move
     plan += [
-        Waypoint("carry", lambda s: np.array([*drop, carry_z]), CLOSED, yaw=lambda s: HOME_YAW, tol=0.02),
-        Waypoint("lower", lambda s: np.array([*drop, 0.95]), CLOSED, tol=0.02),
-        Waypoint("release", lambda s: np.array([*drop, 0.95]), OPEN, tol=1.0, settle=6),
-        Waypoint("retreat", lambda s: np.array([*drop, 1.08]), OPEN, tol=0.02),
+        Waypoint("carry", lambda s: np.array([*drop, carry_z]), CLOSED, yaw=lambda s: HOME_YAW, tol=0.03,
+                 detour_tol=0.04),
+        Waypoint("lower", lambda s: np.array([*drop, 0.93]), CLOSED, tol=0.015, precise=True),
+        Waypoint("release", lambda s: np.array([*drop, 0.93]), OPEN, tol=1.0, settle=6, precise=True),
+        Waypoint("retreat", lambda s: np.array([*s.eef_pos()[:2], 1.08]), OPEN, tol=0.02),
     ]
     return plan
 
@@ -415,6 +433,8 @@ class ScriptedOperator:
             return
         if wp.until is not None:
             reached = bool(wp.until(self.scene))
+        elif self.detour is not None and wp.detour_tol is not None:  # passing near a detour point is enough
+            reached = dist < wp.detour_tol
         else:
             reached = dist < wp.tol and (wp.yaw is None or yaw_err < wp.yaw_tol)
         if reached and self.detour is not None:  # detour point reached: now the real waypoint

@@ -41,7 +41,7 @@ OBJECT_DIMS = {"lift": 10, "can": 14, "square": 14}
 ROBOT_DIMS = 7 * 4 + 3 + 4 + 2 + 2  # joint pos/cos/sin/vel, eef pos/quat, gripper qpos/qvel
 ACTION_DIM = 7
 CONTROL_FREQ = 20
-HORIZONS = {"lift": 400, "can": 400, "square": 800}  # defaults: room for Square's slow operators
+HORIZONS = {"lift": 400, "can": 500, "square": 800}  # as params robomimic.horizons: room for the slow operators
 
 
 class UnknownRobomimicTaskError(ValueError):
