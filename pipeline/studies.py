@@ -119,8 +119,10 @@ STUDIES: dict[str, Study] = {study.name: study for study in (
           (("button-press", "drawer-open"), ("faucet-close", "window-open")), paper_table="table_num_source_trajectories"),
     _sweep("rpt-lambda", "rpt.lambda", (0.001, 0.01, 0.1, 1.0), "App. E, Fig. 7", SWEEP_PAIRS),
     _sweep("rpt-alpha", "rpt.alpha", (0.001, 0.01, 0.1, 1.0), "App. E, Fig. 8", SWEEP_PAIRS),
-    _sweep("rpt-eta", "rpt.eta", (0.1, 1.0, 10.0), "App. E, Fig. 9", SWEEP_PAIRS,
-           notes="The paper sweeps eta in {0.1, 1, 10} on Window Open and Lift-MH and {50, 100, 200} on Sweep Into."),
+    _sweep("rpt-eta", "rpt.eta", (0.1, 1.0, 10.0, 50.0, 100.0, 200.0), "App. E, Fig. 9", SWEEP_PAIRS,
+           notes="The paper sweeps eta in {0.1, 1, 10} on Window Open and Lift-MH and {50, 100, 200} on Sweep Into; "
+                 "with entropy_reduction: sum the segment's joint entropy is ~70 nats at unit variances, so the "
+                 "margin max(0, eta - h) is inactive for small eta."),
     Study("task-similarity", "Task similarity (RBM reconstruction error, JSD, VAE latent distance) vs CPA accuracy",
           "App. F.1, Table 9", "pairs", (Point("meta-world", (), ()),), METAWORLD_PAIRS, required_labels=("cpa",),
           all_pairs_in_quick=True, notes="No policy is trained: the experiment collects the 8 pairs' datasets, labels them "
