@@ -86,7 +86,8 @@ def test_batched_seeds_equal_single_seed_training(kind):
 
 def test_relabel_uses_the_previous_window_of_the_same_episode():
     episode = np.repeat([0, 1], [12, 10])
-    starts, offsets = window_starts(episode, H)
+    starts, offsets, lasts = window_starts(episode, H)
+    assert lasts[3] == 11 and lasts[12] == 21
     assert starts[3] == 0 and offsets[3] == 3  # early step: episode's first window
     assert starts[11] == 4 and offsets[11] == 7
     assert starts[12] == 12 and offsets[12] == 0  # next episode starts fresh
@@ -106,6 +107,24 @@ def test_relabel_uses_the_previous_window_of_the_same_episode():
             if t - lo < H - 1:
                 cut = models[1](torch.as_tensor(obs[None, lo : t + 1]), torch.as_tensor(act[None, lo : t + 1]))["reward"][0, -1]
                 assert abs(cut.item() - expected.item()) < 1e-5
+
+
+def test_an_episode_shorter_than_the_window_is_relabelled_from_its_own_steps():
+    """A fast demo of 3 steps (H = 8): its rewards equal the model on those 3 steps alone, and the
+    next episode's steps never leak into its window."""
+    episode = np.repeat([0, 1], [3, 10])
+    arch = Architecture(obs_dim=3, action_dim=2, segment_length=H, head="pt", embed_dim=16, num_heads=2, pref_attn_dim=8)
+    model = build_model(arch, 0).eval()
+    obs = np.random.default_rng(1).normal(size=(13, 3)).astype(np.float32)
+    act = np.random.default_rng(2).normal(size=(13, 2)).astype(np.float32)
+    rewards = predict_rewards(SeedEnsemble([model]), obs, act, episode, batch=4, progress=False)
+    with torch.no_grad():
+        alone = model(torch.as_tensor(obs[None, :3]), torch.as_tensor(act[None, :3]))["reward"][0]
+    np.testing.assert_allclose(rewards[0, :3], alone.numpy(), atol=1e-5)
+    changed = obs.copy()
+    changed[3:] += 10.0  # the next episode
+    again = predict_rewards(SeedEnsemble([model]), changed, act, episode, batch=4, progress=False)
+    np.testing.assert_allclose(again[0, :3], rewards[0, :3], atol=1e-6)
 
 
 def test_normalise_scales_by_episode_length_over_return_range():

@@ -4,7 +4,9 @@ Transition t of an episode gets the per-step reward (the mean branch for RPT) th
 predicts at t from the window of its previous H steps of the same episode, ``[t - H + 1, t]``. The
 first H - 1 steps of an episode have a shorter history: they read position t of the episode's
 first window ``[0, H - 1]``, which is the same thing because the trunk is causal (the state token
-of step t sees only steps <= t) and timesteps are positions within the window.
+of step t sees only steps <= t) and timesteps are positions within the window. An episode shorter
+than H (a fast Robomimic demo) fills its window by repeating its last step after its end: by the
+same causality no real step reads the padding.
 
 Normalisation (PT's ``normalize`` for IQL on non-AntMaze tasks): ``r * L / (R_max - R_min)``
 with L the episode length and R the returns of the dataset's episodes under the raw reward.
@@ -19,19 +21,19 @@ from tqdm import tqdm
 from pipeline.reward.transformer import SeedEnsemble
 
 
-def window_starts(episode_id: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray]:
-    """For every transition: start index of its window and its position inside that window."""
+def window_starts(episode_id: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For every transition: start index of its window, its position inside that window, and the
+    last index of its episode (a window never reads past it)."""
     n = len(episode_id)
     change = np.flatnonzero(np.diff(episode_id) != 0) + 1
     bounds = np.concatenate([[0], change, [n]])
-    starts, offsets = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    starts, offsets, lasts = (np.empty(n, dtype=np.int64) for _ in range(3))
     for begin, end in zip(bounds[:-1], bounds[1:]):
-        if end - begin < length:
-            raise ValueError(f"episode {episode_id[begin]} has {end - begin} steps, fewer than the window H={length}")
         t = np.arange(begin, end)
         starts[begin:end] = np.maximum(begin, t - length + 1)
         offsets[begin:end] = t - starts[begin:end]
-    return starts, offsets
+        lasts[begin:end] = end - 1
+    return starts, offsets, lasts
 
 
 @torch.no_grad()
@@ -39,8 +41,9 @@ def predict_rewards(ens: SeedEnsemble, observations: np.ndarray, actions: np.nda
                     batch: int = 1024, device: str = "cpu", progress: bool = True) -> np.ndarray:
     """Per-step rewards (S, N) of every transition, every seed at once, one window per unique start."""
     length = ens.arch.segment_length
-    starts, offsets = window_starts(episode_id, length)
-    unique, inverse = np.unique(starts, return_inverse=True)
+    starts, offsets, lasts = window_starts(episode_id, length)
+    unique, first, inverse = np.unique(starts, return_index=True, return_inverse=True)
+    window_last = torch.as_tensor(lasts[first], device=device)
     obs = torch.as_tensor(observations, device=device)
     act = torch.as_tensor(actions, device=device)
     steps = torch.arange(length, device=device)
@@ -48,6 +51,7 @@ def predict_rewards(ens: SeedEnsemble, observations: np.ndarray, actions: np.nda
     per_window = []
     for begin in tqdm(range(0, len(unique), batch), desc="relabel", unit="batch", disable=not progress):
         index = torch.as_tensor(unique[begin : begin + batch], device=device)[:, None] + steps
+        index = torch.minimum(index, window_last[begin : begin + batch, None])  # short episodes: repeat the last step
         per_window.append(ens(obs[index], act[index], shared_inputs=True)["reward"].cpu())
     rewards = torch.cat(per_window, dim=1).numpy()  # (S, W, H)
     return rewards[:, inverse, offsets].astype(np.float32)
