@@ -182,12 +182,20 @@ def experiments_from_exp_show(rows: list[dict]) -> dict[str, dict]:
     return found
 
 
-def similarity_rows(experiments: dict[str, dict], study: Study) -> list[dict]:
-    """The similarity stage's per-pair rows (reports/similarity.json) of the study's experiment."""
-    exp = experiments.get(study.experiment_name(study.points[0]))
-    report = (exp or {}).get("metrics", {}).get("reports/similarity.json", {})
-    return [dict(row, experiment=study.experiment_name(study.points[0])) for row in report.get("pairs", [])] + (
-        [{"pearson": report.get("pearson", {})}] if report else [])
+def similarity_rows(experiments: dict[str, dict], study: Study, read_file=None) -> list[dict]:
+    """The similarity stage's per-pair rows (reports/similarity.json) of the study's experiment.
+
+    `dvc exp show` drops lists from metrics, so the whole file is read from the experiment's commit
+    with ``read_file(rev, path)`` when given (the metric is git-tracked, `cache: false`).
+    """
+    name = study.experiment_name(study.points[0])
+    exp = experiments.get(name)
+    if exp is None:
+        return []
+    report = exp["metrics"].get("reports/similarity.json", {})
+    if read_file is not None:
+        report = json.loads(read_file(exp["rev"], "reports/similarity.json"))
+    return [dict(row, experiment=name) for row in report.get("pairs", [])] + [{"pearson": report.get("pearson", {})}]
 
 
 def cell_metrics(exp: dict, cell: Cell, pair: Pair) -> dict:

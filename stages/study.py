@@ -127,7 +127,10 @@ def report_study(
         else:
             rows = json.loads(_dvc("exp", "show", "--json", "--all-commits", capture=True).stdout)
         experiments = experiments_from_exp_show(rows)
-        table = similarity_rows(experiments, study) if study.name == "task-similarity" else study_table(study, experiments, pairs)
+        if study.name == "task-similarity":
+            table = similarity_rows(experiments, study, read_file=git_show)
+        else:
+            table = study_table(study, experiments, pairs)
         found = [experiments[study.experiment_name(p)] for p in study.points if study.experiment_name(p) in experiments]
         if not found:
             raise typer.BadParameter(f"no experiment of study {name!r} found; queue it: pearl study queue {name} --start")
@@ -135,6 +138,10 @@ def report_study(
         paths = write_report(study, table, paper, budget_line(found[0]["params"]), out_dir)
         typer.echo(paths[0].read_text())
         typer.echo("wrote " + ", ".join(map(str, paths)))
+
+
+def git_show(rev: str, path: str) -> str:
+    return subprocess.run(["git", "show", f"{rev}:{path}"], check=True, text=True, capture_output=True).stdout
 
 
 def budget_line(params: dict) -> str:
