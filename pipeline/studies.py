@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 Pair = tuple[str, str]
 
@@ -69,7 +69,6 @@ class Study:
     paper_pairs: tuple[Pair, ...]  # the pairs the paper shows (used with the paper profile)
     paper_table: str | None = None  # key in reports/paper_results.json, if the paper gives numbers
     notes: str = ""
-    extra_overrides: tuple[str, ...] = field(default=())
     required_labels: tuple[str, ...] = ()  # label sets every point needs besides its cells'
     all_pairs_in_quick: bool = False  # the quick profile runs the paper's pairs too (cheap studies)
 
@@ -124,7 +123,7 @@ STUDIES: dict[str, Study] = {study.name: study for study in (
                  "with entropy_reduction: sum the segment's joint entropy is ~70 nats at unit variances, so the "
                  "margin max(0, eta - h) is inactive for small eta."),
     Study("task-similarity", "Task similarity (RBM reconstruction error, JSD, VAE latent distance) vs CPA accuracy",
-          "App. F.1, Table 9", "pairs", (Point("meta-world", (), ()),), METAWORLD_PAIRS, required_labels=("cpa",),
+          "App. F.1", "pairs", (Point("meta-world", (), ()),), METAWORLD_PAIRS, required_labels=("cpa",),
           all_pairs_in_quick=True, notes="No policy is trained: the experiment collects the 8 pairs' datasets, labels them "
           "with CPA and runs the similarity stage."),
 )}
@@ -156,7 +155,7 @@ def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: 
     targets = sorted({p[1] for p in pairs})
     overrides = [f"sources=[{', '.join(sources)}]", f"targets=[{', '.join(targets)}]",
                  f"labels.methods=[{', '.join(study.label_methods(point))}]",
-                 "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}", *point.overrides, *study.extra_overrides]
+                 "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}", *point.overrides]
     return overrides + (quick_budget(cfg) if cfg.profile == "quick" else [])
 
 
