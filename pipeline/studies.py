@@ -120,7 +120,7 @@ STUDIES: dict[str, Study] = {study.name: study for study in (
     _sweep("rpt-alpha", "rpt.alpha", (0.001, 0.01, 0.1, 1.0), "App. E, Fig. 8", SWEEP_PAIRS),
     _sweep("rpt-eta", "rpt.eta", (0.1, 1.0, 10.0, 50.0, 100.0, 200.0), "App. E, Fig. 9", SWEEP_PAIRS,
            notes="The paper sweeps eta in {0.1, 1, 10} on Window Open and Lift-MH and {50, 100, 200} on Sweep Into; "
-                 "with entropy_reduction: sum a segment's joint entropy h lies between 50 and 100 nats here, so the "
+                 "with entropy_reduction: sum a segment's joint entropy h stays between 10 and 100 nats here, so the "
                  "hinge max(0, eta - h) is never active for eta <= 10 and always active for eta >= 100, where eta "
                  "only shifts the loss: both ends train identical models, only eta = 50 differs."),
     Study("task-similarity", "Task similarity (RBM reconstruction error, JSD, VAE latent distance) vs CPA accuracy",
