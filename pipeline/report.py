@@ -128,10 +128,11 @@ def not_applicable_cells(cfg, reports: Path) -> dict[tuple[str, str], str]:
     pairs = {(r.source, r.target) for r in {**cfg.runs, **cfg.ipl_runs}.values()}
     cells = {}
     for source, target in sorted(pairs):
-        for (labels, reward, policy), column in METHOD_COLUMNS.items():
+        for labels in {labels for labels, _, _ in METHOD_COLUMNS}:  # each label file read once
             m = read_json(reports / "labels" / f"{source}-{target}-{labels}.json")
             if m is not None and m.get("applicable", True) is False:
-                cells[(f"{source}->{target}", column)] = m.get("reason", "not applicable")
+                for column in (c for (l, _, _), c in METHOD_COLUMNS.items() if l == labels):
+                    cells[(f"{source}->{target}", column)] = m.get("reason", "not applicable")
     return cells
 
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 Pair = tuple[str, str]
 
-# at most 3000 IQL steps, 10 final and 5 curve episodes per seed, no video: ~2 min per run on 2 cores
+# at most 3000 IQL steps, 10 final and 5 curve episodes per seed, no video (2-seed IQL: 133-147 s on the Robomimic pairs here, under load)
 QUICK_BUDGET = {"iql.steps": 3000, "eval.episodes": 10, "eval.curve_episodes": 5}
 
 
@@ -192,9 +192,10 @@ def similarity_rows(experiments: dict[str, dict], study: Study, read_file=None) 
     exp = experiments.get(name)
     if exp is None:
         return []
-    report = exp["metrics"].get("reports/similarity.json", {})
     if read_file is not None:
         report = json.loads(read_file(exp["rev"], "reports/similarity.json"))
+    else:
+        report = exp["metrics"].get("reports/similarity.json", {})
     return [dict(row, experiment=name) for row in report.get("pairs", [])] + [{"pearson": report.get("pearson", {})}]
 
 
