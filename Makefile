@@ -17,15 +17,17 @@ $(BIN)/pearl: pyproject.toml
 
 setup: $(BIN)/pearl
 
-# off-screen rendering of the rollout videos on CPU needs OSMesa (Debian: libosmesa6)
+# off-screen rendering of the rollout videos on CPU needs OSMesa (Debian: libosmesa6); installed
+# when root with apt, else a warning: `make run` then needs video.enabled: false, `make test` skips
+# the render tests (tests/conftest.py prints why)
 osmesa:
 	@ldconfig -p | grep -q libOSMesa || { [ "$$(id -u)" = 0 ] && (apt-get update -qq && apt-get install -y -qq libosmesa6) \
-	  || echo "warning: libosmesa6 missing; install it or set video.enabled: false in params.yaml"; }
+	  || echo "warning: libosmesa6 missing (install: apt-get install libosmesa6); set video.enabled: false in params.yaml for make run, make test skips the render tests"; }
 
 run: setup osmesa
 	dvc repro
 
-test: setup
+test: setup osmesa  # pyproject's -ra prints the reason of every skipped test
 	pytest -q
 
 bench: setup

@@ -1,20 +1,56 @@
 # PEARL DAG. Matrix axes come from params.yaml (flat lists); every stage lists exactly the params
-# it reads, so `dvc exp run -S key=value` reruns only what depends on that key.
+# it reads, so `dvc exp run -S key=value` reruns only what depends on that key. Code deps: every
+# project module a stage's `pearl` command runs, imported lazily or not (tests/test_dvc_deps.py
+# computes the import closures and fails naming the stage and module when a dep is missing).
+#
+# The results table: reward@, policy@ and evaluate@ (and ipl@) cross every column of `columns`
+# (`ipl_columns`) with every (source, target) pair. DVC names a member by the column's index,
+# e.g. reward@faucet-close-window-open-column3; its outputs carry the run name
+# <source>-<target>-<labels>-<reward>. The *-run stages are the extra cells of `runs`/`ipl_runs`.
 stages:
+  validate:             # params.yaml through pipeline/config.py first: the labels stage depends on its marker,
+                        # so an unknown label method is reported by our validator, not by DVC as a missing
+                        # `labels.<method>` params key (stages/validate.py)
+    cmd: pearl validate --out data/params.ok
+    deps:
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/validate.py
+    params:
+      - params.yaml:        # every key
+    outs:
+      - data/params.ok:
+          cache: false
+
   source:
     matrix:
       task: ${sources}
     cmd: pearl source ${item.task} --out data/source/${item.task}.zarr
     deps:
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/source.py
+      - pipeline/collect/__init__.py
       - pipeline/collect/source.py
       - pipeline/collect/rollout.py
-      - pipeline/envs/metaworld.py
-      - pipeline/labels/teacher.py
-      - pipeline/artifacts.py
-      - pipeline/envs/robomimic.py          # Robomimic sources (issue 7)
-      - pipeline/collect/robomimic_source.py
+      - pipeline/collect/scripted.py          # segment sampling of the Robomimic hdf5 reader
+      - pipeline/collect/robomimic_source.py  # Robomimic sources (issue 7)
       - pipeline/collect/robomimic_mh.py
       - pipeline/collect/robomimic_hdf5.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/teacher.py
     params:
       - seed
       - source
@@ -27,18 +63,27 @@ stages:
       task: ${targets}
     cmd: pearl target ${item.task} --out data/target/${item.task}.zarr --curve reports/pebble/${item.task}.tsv
     deps:
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/target.py
+      - pipeline/collect/__init__.py
       - pipeline/collect/scripted.py
       - pipeline/collect/rollout.py
       - pipeline/collect/pebble.py
       - pipeline/collect/pebble_reward.py
       - pipeline/collect/pebble_curve.py
-      - pipeline/rl/sac.py
-      - pipeline/envs/metaworld.py
-      - pipeline/labels/teacher.py
-      - pipeline/artifacts.py
-      - pipeline/envs/robomimic.py          # Robomimic targets (issue 7)
-      - pipeline/collect/robomimic_mh.py
+      - pipeline/collect/robomimic_mh.py      # Robomimic targets (issue 7)
       - pipeline/collect/robomimic_hdf5.py
+      - pipeline/rl/__init__.py
+      - pipeline/rl/sac.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/teacher.py
     params:
       - seed
       - device            # PEBBLE trains on it
@@ -64,17 +109,19 @@ stages:
       --out data/labels/${item.source}-${item.target}-${item.method}.zarr
       --metrics reports/labels/${item.source}-${item.target}-${item.method}.json
     deps:
+      - data/params.ok      # stage validate: our validator runs before DVC looks up labels.${item.method}
       - data/source/${item.source}.zarr
       - data/target/${item.target}.zarr
-      - pipeline/labels/cpa.py
-      - pipeline/labels/gw.py
-      - pipeline/labels/similarity.py
-      - pipeline/labels/noisy.py
-      - pipeline/labels/mix.py
-      - pipeline/labels/methods.py
-      - pipeline/labels/metrics.py
-      - pipeline/labels/teacher.py
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/labels.py
+      - pipeline/labels
     params:             # every method samples its pairs with cpa's K-means and batch settings
       - seed
       - cpa
@@ -87,8 +134,42 @@ stages:
       - reports/labels/${item.source}-${item.target}-${item.method}.json:
           cache: false
 
-  reward:               # reward@<run>: PT | RPT | PT+Semi for all seeds of a run, batched; relabels the target
-    foreach: ${runs}    # runs in params.yaml; the model's own group (pt, rpt, pt_semi) is tracked by its runs only
+  reward:               # reward@<source>-<target>-column<i>: PT | RPT | PT+Semi for all seeds of a cell, batched; relabels the target
+    matrix:             # every column on every pair of sources x targets (cross-suite members write "n/a" records)
+      source: ${sources}
+      target: ${targets}
+      column: ${columns}
+    cmd: >-
+      pearl reward --labels data/labels/${item.source}-${item.target}-${item.column.labels}.zarr
+      --target data/target/${item.target}.zarr --model ${item.column.reward} --seeds ${item.column.seeds}
+      --out data/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward} --metrics reports/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.json
+    deps:
+      - data/labels/${item.source}-${item.target}-${item.column.labels}.zarr
+      - data/target/${item.target}.zarr
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/reward.py
+      - pipeline/not_applicable.py
+      - pipeline/reward
+    params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
+      - seed
+      - device
+      - pt
+      - ${item.column.reward}
+    outs:
+      - data/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}
+    metrics:
+      - reports/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.json:
+          cache: false
+
+  reward-run:           # reward-run@<run>: the same for an extra cell of `runs`
+    foreach: ${runs}
     do:
       cmd: >-
         pearl reward --labels data/labels/${item.source}-${item.target}-${item.labels}.zarr
@@ -97,12 +178,17 @@ stages:
       deps:
         - data/labels/${item.source}-${item.target}-${item.labels}.zarr
         - data/target/${item.target}.zarr
-        - pipeline/reward/__init__.py
-        - pipeline/reward/transformer.py
-        - pipeline/reward/train.py
-        - pipeline/reward/losses.py
-        - pipeline/reward/relabel.py
+        - stages/__init__.py
+        - stages/cli.py         # the `pearl` entry point: its start-up callback runs before every command
+        - stages/common.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
         - pipeline/artifacts.py
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/envs
+        - stages/reward.py
+        - pipeline/not_applicable.py
+        - pipeline/reward
       params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
         - seed
         - device
@@ -114,7 +200,45 @@ stages:
         - reports/rewards/${key}.json:
             cache: false
 
-  policy:               # policy@<run>: IQL on the run's relabelled rewards, all seeds batched
+  policy:               # policy@<source>-<target>-column<i>: IQL on the cell's relabelled rewards, all seeds batched
+    matrix:             # every column on every pair of sources x targets (cross-suite members write "n/a" records)
+      source: ${sources}
+      target: ${targets}
+      column: ${columns}
+    cmd: >-
+      pearl policy --target data/target/${item.target}.zarr --rewards data/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}/rewards.zarr
+      --out data/policies/${item.source}-${item.target}-${item.column.labels}-${item.column.reward} --curves reports/curves/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.tsv
+    deps:
+      - data/target/${item.target}.zarr
+      - data/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/policy.py
+      - pipeline/not_applicable.py
+      - pipeline/evaluate.py
+      - pipeline/rl/__init__.py
+      - pipeline/rl/iql.py
+      - pipeline/rl/nets.py
+    params:
+      - seed
+      - device
+      - iql
+      - eval
+    outs:
+      - data/policies/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}
+    plots:
+      - reports/curves/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.tsv:
+          cache: false
+          x: step
+          y: success_mean
+
+  policy-run:
     foreach: ${runs}
     do:
       cmd: >-
@@ -123,10 +247,20 @@ stages:
       deps:
         - data/target/${item.target}.zarr
         - data/rewards/${key}
+        - stages/__init__.py
+        - stages/cli.py         # the `pearl` entry point: its start-up callback runs before every command
+        - stages/common.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/artifacts.py
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/envs
+        - stages/policy.py
+        - pipeline/not_applicable.py
+        - pipeline/evaluate.py
+        - pipeline/rl/__init__.py
         - pipeline/rl/iql.py
         - pipeline/rl/nets.py
-        - pipeline/evaluate.py
-        - pipeline/artifacts.py
       params:
         - seed
         - device
@@ -140,19 +274,63 @@ stages:
             x: step
             y: success_mean
 
-  evaluate:             # evaluate@<run>: success over eval.episodes seeded episodes per seed, and a video
+  evaluate:             # evaluate@<source>-<target>-column<i>: success over eval.episodes seeded episodes per seed, and a video
+    matrix:             # every column on every pair of sources x targets (cross-suite members write "n/a" records)
+      source: ${sources}
+      target: ${targets}
+      column: ${columns}
+    cmd: pearl evaluate --policy data/policies/${item.source}-${item.target}-${item.column.labels}-${item.column.reward} --out reports/eval/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.json --video reports/videos/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.gif
+    deps:
+      - data/policies/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/evaluate.py
+      - pipeline/not_applicable.py
+      - pipeline/evaluate.py
+      - pipeline/rl/__init__.py
+      - pipeline/rl/iql.py
+      - pipeline/rl/nets.py
+      - pipeline/video.py
+    params:
+      - device
+      - eval
+      - video
+    metrics:          # the video (if video.enabled) is written beside, untracked; the report links it from here
+      - reports/eval/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.json:
+          cache: false
+
+  evaluate-run:
     foreach: ${runs}
     do:
       cmd: pearl evaluate --policy data/policies/${key} --out reports/eval/${key}.json --video reports/videos/${key}.gif
       deps:
         - data/policies/${key}
+        - stages/__init__.py
+        - stages/cli.py         # the `pearl` entry point: its start-up callback runs before every command
+        - stages/common.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/artifacts.py
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/envs
+        - stages/evaluate.py
+        - pipeline/not_applicable.py
         - pipeline/evaluate.py
+        - pipeline/rl/__init__.py
+        - pipeline/rl/iql.py
+        - pipeline/rl/nets.py
         - pipeline/video.py
       params:
         - device
         - eval
         - video
-      metrics:          # the video (if video.enabled) is written beside, untracked
+      metrics:          # the video (if video.enabled) is written beside, untracked; the report links it from here
         - reports/eval/${key}.json:
             cache: false
 
@@ -166,9 +344,21 @@ stages:
       --video reports/videos/control-${item.target}.gif
     deps:
       - data/target/${item.target}.zarr
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/policy.py
+      - stages/evaluate.py
+      - pipeline/not_applicable.py
+      - pipeline/evaluate.py
+      - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
       - pipeline/rl/nets.py
-      - pipeline/evaluate.py
       - pipeline/video.py
     params:
       - seed
@@ -188,7 +378,55 @@ stages:
           x: step
           y: success_mean
 
-  ipl:                  # ipl@<run>: IPL straight from the label set (no reward model), then its evaluation
+  ipl:                  # ipl@<source>-<target>-column<i>: IPL straight from the label set (no reward model), then its evaluation
+    matrix:             # every column on every pair of sources x targets (cross-suite members write "n/a" records)
+      source: ${sources}
+      target: ${targets}
+      column: ${ipl_columns}
+    cmd: >-
+      pearl ipl --labels data/labels/${item.source}-${item.target}-${item.column.labels}.zarr
+      --target data/target/${item.target}.zarr --num-seeds ${item.column.seeds}
+      --out data/policies/${item.source}-${item.target}-${item.column.labels}-ipl --curves reports/curves/${item.source}-${item.target}-${item.column.labels}-ipl.tsv
+      && pearl evaluate --policy data/policies/${item.source}-${item.target}-${item.column.labels}-ipl --out reports/eval/${item.source}-${item.target}-${item.column.labels}-ipl.json --video reports/videos/${item.source}-${item.target}-${item.column.labels}-ipl.gif
+    deps:
+      - data/labels/${item.source}-${item.target}-${item.column.labels}.zarr
+      - data/target/${item.target}.zarr
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/ipl.py
+      - stages/evaluate.py
+      - pipeline/not_applicable.py
+      - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
+      - pipeline/evaluate.py
+      - pipeline/rl/__init__.py
+      - pipeline/rl/ipl.py
+      - pipeline/rl/iql.py
+      - pipeline/rl/nets.py
+      - pipeline/video.py
+    params:
+      - seed
+      - device
+      - ipl
+      - eval
+      - video
+    outs:
+      - data/policies/${item.source}-${item.target}-${item.column.labels}-ipl
+    metrics:
+      - reports/eval/${item.source}-${item.target}-${item.column.labels}-ipl.json:
+          cache: false
+    plots:
+      - reports/curves/${item.source}-${item.target}-${item.column.labels}-ipl.tsv:
+          cache: false
+          x: step
+          y: success_mean
+
+  ipl-run:              # ipl-run@<run>: the same for an extra cell of `ipl_runs`
     foreach: ${ipl_runs}
     do:
       cmd: >-
@@ -199,12 +437,24 @@ stages:
       deps:
         - data/labels/${item.source}-${item.target}-${item.labels}.zarr
         - data/target/${item.target}.zarr
+        - stages/__init__.py
+        - stages/cli.py         # the `pearl` entry point: its start-up callback runs before every command
+        - stages/common.py
+        - pipeline/__init__.py
+        - pipeline/atomic.py
+        - pipeline/artifacts.py
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/envs
+        - stages/ipl.py
+        - stages/evaluate.py
+        - pipeline/not_applicable.py
+        - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
+        - pipeline/evaluate.py
+        - pipeline/rl/__init__.py
         - pipeline/rl/ipl.py
         - pipeline/rl/iql.py
         - pipeline/rl/nets.py
-        - pipeline/evaluate.py
         - pipeline/video.py
-        - pipeline/artifacts.py
       params:
         - seed
         - device
@@ -230,9 +480,16 @@ stages:
       - data/source
       - data/target
       - reports/labels
-      - pipeline/similarity.py
-      - stages/similarity.py
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
       - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/similarity.py
+      - pipeline/similarity.py
     params:
       - seed
       - sources
@@ -248,12 +505,28 @@ stages:
   report:               # reports/results.md: Table 1 layout, ours beside the paper's
     cmd: pearl report --out reports/results.md
     deps:
-      - reports/eval
+      - reports/eval      # success, and the video links
       - reports/labels
+      - reports/curves    # the learning-curve plot
       - reports/similarity.md
       - reports/paper_results.json
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/envs
+      - stages/report.py
       - pipeline/report.py
     params:
+      - profile
+      - sources
+      - targets
+      - labels.methods
+      - columns
+      - ipl_columns
       - runs
       - ipl_runs
       - eval.episodes

@@ -1,6 +1,7 @@
 # PEARL pipeline parameters: the single source of every knob, validated by pipeline/config.py
-# (unknown keys and bad values are errors). This is the quick profile that finishes on a 2-core
-# laptop; `pearl profile paper` (= cp profiles/paper.yaml params.yaml) switches to the paper's scale.
+# (unknown keys, bad values and missing keys are errors: the code has no defaults). This is the
+# quick profile that finishes on a 2-core laptop, key for key as profiles/quick.yaml (`pearl profile
+# quick` restores it); `pearl profile paper` merges the paper's differences (profiles/paper.yaml) in.
 profile: quick
 seed: 0
 device: auto            # auto = CUDA when present, else CPU
@@ -232,14 +233,21 @@ similarity:             # similarity: task similarity of every source x target p
     beta: 1.0           # weight of the KL term
   threads: 1            # torch CPU threads (0 = all)
 
-# Runs: one cell of the results table each (reward@, policy@, evaluate@<run> stages). The
-# label-free control (IQL on a constant reward) runs once per target as control@<target>.
-runs:
-  faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 2}
-  faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 2}
-  faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 2}
-  faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 2}
-
-# IPL runs (ipl@<run>): IPL learns from the labels directly. Off in the quick profile: IPL costs
-# ~2x an IQL step here; the paper profile lists IPL and IPL+CPA for every pair.
+# The results table (paper Table 1): each column is trained on every (source, target) pair of
+# sources x targets, so `dvc exp run -S targets=[door-close]` just works. A cell's run name is
+# <source>-<target>-<labels>-<reward> (IPL: -ipl); its stages are reward@, policy@ and
+# evaluate@<source>-<target>-column<i> (ipl@...-column<i>), DVC naming a matrix member by the
+# column's index. Cross-suite pairs (Meta-World x Robomimic) are no cell: their stages only write
+# "not applicable" records. The label-free control runs once per target as control@<target>.
+columns:                # IQL on a reward model's rewards
+  - {labels: scripted, reward: pt, policy: iql, seeds: 2}    # PT (oracle labels)
+  - {labels: similarity, reward: pt, policy: iql, seeds: 2}  # PT+Sim
+  - {labels: cpa, reward: pt, policy: iql, seeds: 2}         # PT+CPA
+  - {labels: cpa, reward: rpt, policy: iql, seeds: 2}        # RPT+CPA
+# IPL columns (IPL learns from the labels directly). Off in the quick profile: IPL costs ~2x an
+# IQL step here; the paper profile has IPL and IPL+CPA.
+ipl_columns: []
+# Extra cells by name, beside the columns' (stages reward-run@, policy-run@, evaluate-run@<run>,
+# ipl-run@<run>): {source, target, labels, reward, policy, seeds}; the studies set these.
+runs: {}
 ipl_runs: {}

@@ -1,7 +1,8 @@
 """zarr v3 artifacts exchanged between stages: write atomically, read with validation.
 
-Every store is written into a temporary sibling and renamed into place only when complete, so a
-killed stage never leaves a half store behind and the previous artifact stays readable. Arrays use
+Every store is written into a temporary sibling and renamed into place only when complete
+(:mod:`pipeline.atomic`), so a killed stage never leaves a half store behind and the previous
+artifact stays readable. Torch checkpoints are read through :func:`read_checkpoint`. Arrays use
 coarse chunks (a few per array) because DVC hashes every file of a directory output.
 
 Schemas (``kind`` attribute):
@@ -24,16 +25,16 @@ Label convention everywhere (the paper's): 1 means the *second* segment is prefe
 
 from __future__ import annotations
 
+import hashlib
 import json
-import os
-import shutil
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import zarr
+
+from pipeline.atomic import atomic_dir
 
 SCHEMA_VERSION = 1
 CHUNK_BYTES = 64 * 2**20  # one chunk file per 64 MiB: a store has a handful of files
@@ -48,6 +49,7 @@ class ArraySpec:
     ndim: int
     dtype_kind: str  # numpy dtype kinds allowed: "f" float, "i" int, "b" bool, "u" unsigned
     axis0: str  # name of the leading dimension, arrays sharing it must agree in length
+    values: tuple[float, ...] = ()  # the only values allowed (empty: any finite value)
 
 
 @dataclass(frozen=True)
@@ -56,12 +58,15 @@ class Schema:
     arrays: Mapping[str, ArraySpec]
     required_attrs: tuple[str, ...] = ()
     optional_arrays: Mapping[str, ArraySpec] = field(default_factory=dict)
+    widths: Mapping[str, str] = field(default_factory=dict)  # array -> the attribute its last dim must equal
 
 
+LABEL_VALUES = (0.0, 0.5, 1.0)  # 1 = second preferred, 0.5 = tie
+_WIDTHS = {"observations": "obs_dim", "actions": "action_dim"}
 _PAIRS = {
     "first": ArraySpec(1, "i", "P"),
     "second": ArraySpec(1, "i", "P"),
-    "label": ArraySpec(1, "f", "P"),
+    "label": ArraySpec(1, "f", "P", LABEL_VALUES),
 }
 
 SCHEMAS: dict[str, Schema] = {
@@ -77,6 +82,7 @@ SCHEMAS: dict[str, Schema] = {
             **_PAIRS,
         },
         required_attrs=("task", "segment_length", "obs_dim", "action_dim"),
+        widths=_WIDTHS,
     ),
     "target": Schema(
         kind="target",
@@ -100,12 +106,13 @@ SCHEMAS: dict[str, Schema] = {
             # PEBBLE's feedback buffer: pair p = (segment_start[query_first[p]], ...[query_second[p]])
             "query_first": ArraySpec(1, "i", "Q"),
             "query_second": ArraySpec(1, "i", "Q"),
-            "query_label": ArraySpec(1, "f", "Q"),
+            "query_label": ArraySpec(1, "f", "Q", LABEL_VALUES),
         },
+        widths=_WIDTHS,
     ),
     "labels": Schema(
         kind="labels",
-        arrays={**_PAIRS, "raw_score": ArraySpec(1, "f", "P"), "oracle_label": ArraySpec(1, "f", "P")},
+        arrays={**_PAIRS, "raw_score": ArraySpec(1, "f", "P"), "oracle_label": ArraySpec(1, "f", "P", LABEL_VALUES)},
         required_attrs=("method", "source_task", "target_task"),
         optional_arrays={  # pipeline/labels: provenance of every pair and the CPA solver's diagnostics
             "batch": ArraySpec(1, "i", "P"), "cross_cluster": ArraySpec(1, "b", "P"),
@@ -170,8 +177,9 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"cannot store {type(value).__name__} in attributes")
 
 
-def validate(kind: str, arrays: Mapping[str, np.ndarray], origin: str) -> None:
-    """Check names, ranks, dtypes and shared leading lengths against the schema of ``kind``."""
+def validate(kind: str, arrays: Mapping[str, np.ndarray], origin: str, attrs: Mapping[str, Any] | None = None) -> None:
+    """Check names, ranks, dtypes, allowed values and shared leading lengths against the schema of
+    ``kind``; with ``attrs``, also widths against ``obs_dim`` / ``action_dim`` and the segments."""
     schema = SCHEMAS.get(kind)
     if schema is None:
         raise ArtifactError(f"{origin}: unknown artifact kind {kind!r} (known: {sorted(SCHEMAS)})")
@@ -187,24 +195,83 @@ def validate(kind: str, arrays: Mapping[str, np.ndarray], origin: str) -> None:
             raise ArtifactError(f"{origin}: array {name!r} has dtype {array.dtype}, the {kind} schema wants kind {spec.dtype_kind!r}")
         if array.dtype.kind == "f" and not np.isfinite(array).all():
             raise ArtifactError(f"{origin}: array {name!r} contains NaN or inf")
+        if spec.values and not np.isin(array, spec.values).all():
+            bad = array[~np.isin(array, spec.values)]
+            raise ArtifactError(f"{origin}: array {name!r} holds {bad[0]!r} ({len(bad)} entries outside {list(spec.values)})")
         seen = lengths.setdefault(spec.axis0, (name, array.shape[0]))
         if seen[1] != array.shape[0]:
             raise ArtifactError(
                 f"{origin}: array {name!r} has {array.shape[0]} rows but {seen[0]!r} has {seen[1]} "
                 f"(both index axis {spec.axis0})"
             )
+    if attrs is not None:
+        _check_widths(schema, arrays, attrs, origin)
+        if kind == "target" and "segment_length" in attrs:
+            _check_segments(arrays, int(attrs["segment_length"]), origin)
+
+
+def _check_widths(schema: Schema, arrays: Mapping[str, np.ndarray], attrs: Mapping[str, Any], origin: str) -> None:
+    for name, attr in schema.widths.items():
+        if name in arrays and attr in attrs and arrays[name].shape[-1] != int(attrs[attr]):
+            raise ArtifactError(f"{origin}: array {name!r} is {arrays[name].shape[-1]} wide but attribute "
+                                f"{attr} = {attrs[attr]}")
+
+
+def _check_segments(arrays: Mapping[str, np.ndarray], length: int, origin: str) -> None:
+    """Every candidate segment lies inside the dataset and inside one episode; query pairs index them."""
+    starts, episode = arrays["segment_start"].astype(np.int64), arrays["episode_id"]
+    if len(starts) and starts.min() < 0:
+        raise ArtifactError(f"{origin}: segment_start holds {int(starts.min())}; starts index transitions from 0")
+    ends = starts + length - 1
+    if len(starts) and ends.max() >= len(episode):
+        raise ArtifactError(f"{origin}: segment_start {int(starts[ends.argmax()])} + segment_length {length} runs past "
+                            f"the {len(episode)} transitions")
+    crossing = np.flatnonzero(episode[starts] != episode[ends])
+    if len(crossing):
+        s = int(starts[crossing[0]])
+        raise ArtifactError(f"{origin}: {len(crossing)} of {len(starts)} segments cross an episode boundary (segment_start {s}: "
+                            f"episode {int(episode[s])} to {int(episode[s + length - 1])}, segment_length {length})")
+    for name in ("query_first", "query_second"):
+        if name in arrays and len(arrays[name]) and not (0 <= arrays[name].min() and arrays[name].max() < len(starts)):
+            raise ArtifactError(f"{origin}: array {name!r} indexes outside the {len(starts)} segments")
+
+
+def target_fingerprint(target: "Store") -> str:
+    """A content hash of what label sets index and read: segments, episodes, observations, actions, rewards."""
+    digest = hashlib.sha256()
+    for name in ("segment_start", "episode_id", "observations", "actions", "rewards"):
+        array = np.ascontiguousarray(target[name])
+        digest.update(f"{name}:{array.dtype.str}:{array.shape};".encode())
+        digest.update(array.data)
+    return digest.hexdigest()[:16]
+
+
+def check_env_dims(store: "Store", env) -> None:
+    """A dataset trains a policy that acts in ``env``: their observation and action sizes must agree."""
+    have, want = (int(store.attrs["obs_dim"]), int(store.attrs["action_dim"])), (env.obs_dim, env.action_dim)
+    if have != want:
+        raise ArtifactError(f"{store.path}: obs_dim, action_dim = {have}, but the {store.attrs['task']} environment "
+                            f"has {want}")
+
+
+def check_labels_match_target(labels: "Store", target: "Store") -> None:
+    """Label sets index their target store's segments: refuse one made from another store."""
+    recorded, actual = labels.attrs.get("target_fingerprint"), target_fingerprint(target)
+    if recorded is None:
+        raise ArtifactError(f"{labels.path}: no target_fingerprint attribute (written by an older `pearl labels`?); "
+                            "rerun the labels stage")
+    if recorded != actual:
+        raise ArtifactError(f"{labels.path} was made from another target store than {target.path} (target_fingerprint "
+                            f"{recorded} vs {actual}); rerun `pearl labels` on this target store")
 
 
 def write_store(path: Path | str, kind: str, arrays: Mapping[str, np.ndarray], attrs: Mapping[str, Any]) -> Path:
-    """Validate and write a store atomically: temporary sibling first, rename when complete."""
+    """Validate and write a store atomically: temporary sibling first, swapped in when complete."""
     path = Path(path)
     arrays = {name: np.ascontiguousarray(a) for name, a in arrays.items()}
-    validate(kind, arrays, origin=str(path))
+    validate(kind, arrays, origin=str(path), attrs=attrs)
     meta = _jsonable({**attrs, "kind": kind, "schema_version": SCHEMA_VERSION, "arrays": sorted(arrays)})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    _remove_leftovers(path)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
+    with atomic_dir(path) as tmp:  # pipeline.atomic: built beside, swapped in whole
         group = zarr.open_group(zarr.storage.LocalStore(str(tmp)), mode="w", zarr_format=3)
         for name, array in arrays.items():
             dest = group.create_array(name=name, shape=array.shape, dtype=array.dtype, chunks=_chunks(array),
@@ -212,33 +279,7 @@ def write_store(path: Path | str, kind: str, arrays: Mapping[str, np.ndarray], a
             )
             dest[...] = array
         group.update_attributes(meta)  # written last: a store without it is incomplete
-        _publish(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return path
-
-
-def _remove_leftovers(path: Path) -> None:
-    """Delete temporary siblings a killed writer left behind (one writer per path: DVC's lock)."""
-    for stale in path.parent.glob(f".{path.name}.tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    olds = sorted(path.parent.glob(f".{path.name}.old-*"))
-    if olds and not path.exists():  # killed between the two renames of _publish: restore
-        os.replace(olds.pop(), path)
-    for stale in olds:
-        shutil.rmtree(stale, ignore_errors=True)
-
-
-def _publish(tmp: Path, path: Path) -> None:
-    """Swap ``tmp`` into ``path``; the old store is removed only after the new one is in place."""
-    if not path.exists():
-        os.replace(tmp, path)
-        return
-    old = path.with_name(f".{path.name}.old-{uuid.uuid4().hex[:8]}")
-    os.replace(path, old)
-    os.replace(tmp, path)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def read_store(path: Path | str, kind: str) -> Store:
@@ -259,8 +300,28 @@ def read_store(path: Path | str, kind: str) -> Store:
     if missing:
         raise ArtifactError(f"{path}: missing attributes {missing} required by the {kind} schema")
     arrays = {name: _load_array(group, path, name) for name in attrs.get("arrays", [])}
-    validate(kind, arrays, origin=str(path))
+    validate(kind, arrays, origin=str(path), attrs=attrs)
     return Store(path=path, kind=kind, arrays=arrays, attrs=attrs)
+
+
+def read_checkpoint(path: Path | str, device: str = "cpu", keys: tuple[str, ...] = ()) -> dict:
+    """Load a torch checkpoint dict; a missing, truncated or foreign file, or one without ``keys``,
+    is one :class:`ArtifactError` naming the file (torch raises zip, pickle or EOF errors)."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise ArtifactError(f"{path}: no checkpoint file; was the stage that writes it run?")
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+    except Exception as err:  # EOFError for 0 bytes, RuntimeError for a cut zip, UnpicklingError...
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ArtifactError(f"{path}: unreadable checkpoint ({path.stat().st_size} bytes; truncated or "
+                            f"corrupt? {reason}); rerun the stage that writes it") from None
+    missing = [k for k in keys if not isinstance(blob, dict) or k not in blob]
+    if missing:
+        raise ArtifactError(f"{path}: checkpoint lacks {missing} (not written by this pipeline?)")
+    return blob
 
 
 def _load_array(group: zarr.Group, path: Path, name: str) -> np.ndarray:

@@ -2,11 +2,15 @@
 
 params.yaml is the single source of every knob. :func:`load_config` validates it once, before any
 work starts, and raises one :class:`ConfigError` that names each bad key, its value and what is
-allowed. Unknown keys are errors: a typo must never be silently ignored.
+allowed. Unknown keys are errors: a typo must never be silently ignored. The schema documents and
+checks (types, ranges, descriptions) but supplies no value: every key is required, so the values
+live in one place, the params files (profiles/quick.yaml in full, other profiles as deltas on it,
+see pipeline/profiles.py), and a missing key is an error that names it.
 """
 
 from __future__ import annotations
 
+import itertools
 import re
 from pathlib import Path
 from typing import Any, Literal
@@ -22,9 +26,9 @@ class ConfigError(ValueError):
 
 
 class Section(BaseModel):
-    """Base of every config section: immutable, no unknown keys, no type coercion surprises."""
+    """Base of every config section: immutable, no unknown keys, no type coercion surprises, no NaN or inf."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 def _check_metaworld_task(task: str) -> str:
@@ -43,9 +47,9 @@ def _check_metaworld_task(task: str) -> str:
 class SourceConfig(Section):
     """Source preference dataset: M trajectories of length H, half expert, half random."""
 
-    num_trajectories: int = Field(4, ge=2, le=1024, description="M: trajectories per source task")
-    segment_length: int = Field(50, ge=2, le=500, description="H: steps per trajectory")
-    expert_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of scripted-expert trajectories")
+    num_trajectories: int = Field(ge=2, le=1024, description="M: trajectories per source task")
+    segment_length: int = Field(ge=2, le=500, description="H: steps per trajectory")
+    expert_fraction: float = Field(ge=0.0, le=1.0, description="share of scripted-expert trajectories")
 
 
 class ScriptedTargetConfig(Section):
@@ -56,11 +60,11 @@ class ScriptedTargetConfig(Section):
     expert still succeeds on 95-100% of episodes with std 1.0).
     """
 
-    random_action_probs: tuple[float, ...] = Field((0.0, 0.1, 0.2, 0.3), min_length=1)
-    episodes_per_level: int = Field(4, ge=1, le=100000)
-    random_episodes: int = Field(2, ge=0, le=100000, description="episodes of a uniform random policy")
-    random_hold: int = Field(10, ge=1, le=500, description="steps a random action is held")
-    action_noise_std: float = Field(0.1, ge=0.0, le=10.0, description="Gaussian noise on expert actions")
+    random_action_probs: tuple[float, ...] = Field(min_length=1)
+    episodes_per_level: int = Field(ge=1, le=100000)
+    random_episodes: int = Field(ge=0, le=100000, description="episodes of a uniform random policy")
+    random_hold: int = Field(ge=1, le=500, description="steps a random action is held")
+    action_noise_std: float = Field(ge=0.0, le=10.0, description="Gaussian noise on expert actions")
 
     @field_validator("random_action_probs")
     @classmethod
@@ -74,9 +78,9 @@ class ScriptedTargetConfig(Section):
 class PebbleBudget(Section):
     """Env steps and scripted labels of one PEBBLE run (the paper's per-task budgets, App. C.2)."""
 
-    steps: int = Field(30_000, ge=100, le=10_000_000, description="environment steps of the run")
-    max_feedback: int = Field(500, ge=1, le=1_000_000, description="scripted labels queried in total")
-    reward_batch: int = Field(50, ge=1, le=100_000, description="pairs queried per feedback session")
+    steps: int = Field(ge=100, le=10_000_000, description="environment steps of the run")
+    max_feedback: int = Field(ge=1, le=1_000_000, description="scripted labels queried in total")
+    reward_batch: int = Field(ge=1, le=100_000, description="pairs queried per feedback session")
 
 
 class PebbleConfig(Section):
@@ -84,27 +88,27 @@ class PebbleConfig(Section):
     preferences. The store's candidate segments are the queried ones (2 per label), so
     ``target.num_segments`` applies to the scripted collector only."""
 
-    budget: PebbleBudget = PebbleBudget()
-    budgets: dict[str, PebbleBudget] = Field(default_factory=dict, description="per-task overrides of budget")
-    seed_steps: int = Field(1000, ge=1, le=1_000_000, description="uniform-random steps before any update")
-    unsup_steps: int = Field(9000, ge=0, le=10_000_000, description="state-entropy pre-training steps")
-    num_interact: int = Field(5000, ge=1, le=10_000_000, description="env steps between feedback sessions")
-    sampling: Literal["disagreement", "uniform"] = Field("disagreement", description="query selection")
-    large_batch: int = Field(10, ge=1, le=1000, description="disagreement: candidates = large_batch x reward_batch")
-    query_window: int = Field(100, ge=1, le=100_000, description="queries come from the last N episodes")
-    ensemble_size: int = Field(3, ge=1, le=32, description="reward MLPs")
-    reward_hidden_dim: int = Field(256, ge=1, le=4096)
-    reward_hidden_depth: int = Field(3, ge=1, le=16)
-    reward_lr: float = Field(0.0003, gt=0.0, le=1.0)
-    reward_train_batch: int = Field(128, ge=1, le=65536, description="pairs per reward gradient step")
-    reward_epochs: int = Field(10, ge=1, le=10_000, description="passes over the feedback per session")
-    reward_stop_accuracy: float = Field(0.97, gt=0.0, le=1.0, description="stop a session's training above this")
-    reset_updates: int = Field(100, ge=0, le=100_000, description="SAC updates right after the critic reset")
-    knn_k: int = Field(5, ge=1, le=100, description="k of the k-NN state-entropy reward")
-    eval_every: int = Field(10_000, ge=1, le=10_000_000, description="env steps between evaluations")
-    eval_episodes: int = Field(10, ge=1, le=1000, description="deterministic-policy episodes per evaluation")
-    checkpoint_every: int = Field(5000, ge=1, le=10_000_000, description="env steps between checkpoints")
-    cpu_threads: int = Field(1, ge=0, le=1024, description="torch threads on CPU; 0 = torch's default. Small "
+    budget: PebbleBudget
+    budgets: dict[str, PebbleBudget] = Field(description="per-task overrides of budget")
+    seed_steps: int = Field(ge=1, le=1_000_000, description="uniform-random steps before any update")
+    unsup_steps: int = Field(ge=0, le=10_000_000, description="state-entropy pre-training steps")
+    num_interact: int = Field(ge=1, le=10_000_000, description="env steps between feedback sessions")
+    sampling: Literal["disagreement", "uniform"] = Field(description="query selection")
+    large_batch: int = Field(ge=1, le=1000, description="disagreement: candidates = large_batch x reward_batch")
+    query_window: int = Field(ge=1, le=100_000, description="queries come from the last N episodes")
+    ensemble_size: int = Field(ge=1, le=32, description="reward MLPs")
+    reward_hidden_dim: int = Field(ge=1, le=4096)
+    reward_hidden_depth: int = Field(ge=1, le=16)
+    reward_lr: float = Field(gt=0.0, le=1.0)
+    reward_train_batch: int = Field(ge=1, le=65536, description="pairs per reward gradient step")
+    reward_epochs: int = Field(ge=1, le=10_000, description="passes over the feedback per session")
+    reward_stop_accuracy: float = Field(gt=0.0, le=1.0, description="stop a session's training above this")
+    reset_updates: int = Field(ge=0, le=100_000, description="SAC updates right after the critic reset")
+    knn_k: int = Field(ge=1, le=100, description="k of the k-NN state-entropy reward")
+    eval_every: int = Field(ge=1, le=10_000_000, description="env steps between evaluations")
+    eval_episodes: int = Field(ge=1, le=1000, description="deterministic-policy episodes per evaluation")
+    checkpoint_every: int = Field(ge=1, le=10_000_000, description="env steps between checkpoints")
+    cpu_threads: int = Field(ge=0, le=1024, description="torch threads on CPU; 0 = torch's default. Small "
                              "nets on a shared CPU run ~10x slower with 2 spinning threads than with 1")
 
     def budget_for(self, task: str) -> PebbleBudget:
@@ -124,31 +128,31 @@ class SACConfig(Section):
     """Soft actor-critic (BPref's Meta-World settings): tanh-Gaussian actor, twin critics with
     target networks, learned temperature."""
 
-    hidden_dim: int = Field(256, ge=1, le=8192)
-    hidden_depth: int = Field(3, ge=1, le=16)
-    actor_lr: float = Field(0.0003, gt=0.0, le=1.0)
-    critic_lr: float = Field(0.0003, gt=0.0, le=1.0)
-    alpha_lr: float = Field(0.0001, gt=0.0, le=1.0)
-    init_temperature: float = Field(0.1, gt=0.0, le=100.0)
-    learnable_temperature: bool = True
-    batch_size: int = Field(512, ge=1, le=65536)
-    discount: float = Field(0.99, ge=0.0, le=1.0)
-    tau: float = Field(0.005, gt=0.0, le=1.0, description="Polyak rate of the target critics")
-    critic_target_update_every: int = Field(2, ge=1, le=10_000)
-    actor_update_every: int = Field(1, ge=1, le=10_000)
-    log_std_min: float = Field(-5.0, ge=-20.0, le=0.0)
-    log_std_max: float = Field(2.0, ge=0.0, le=20.0)
+    hidden_dim: int = Field(ge=1, le=8192)
+    hidden_depth: int = Field(ge=1, le=16)
+    actor_lr: float = Field(gt=0.0, le=1.0)
+    critic_lr: float = Field(gt=0.0, le=1.0)
+    alpha_lr: float = Field(gt=0.0, le=1.0)
+    init_temperature: float = Field(gt=0.0, le=100.0)
+    learnable_temperature: bool
+    batch_size: int = Field(ge=1, le=65536)
+    discount: float = Field(ge=0.0, le=1.0)
+    tau: float = Field(gt=0.0, le=1.0, description="Polyak rate of the target critics")
+    critic_target_update_every: int = Field(ge=1, le=10_000)
+    actor_update_every: int = Field(ge=1, le=10_000)
+    log_std_min: float = Field(ge=-20.0, le=0.0)
+    log_std_max: float = Field(ge=0.0, le=20.0)
 
 
 class TargetConfig(Section):
     """Target offline dataset and its candidate segment set."""
 
-    collector: Literal["scripted", "pebble"] = "scripted"
-    episode_length: int = Field(500, ge=10, le=500)
-    segment_length: int = Field(50, ge=2, le=500, description="H of the candidate segments")
-    num_segments: int = Field(500, ge=2, le=10_000_000, description="candidate segments drawn for labelling")
-    scripted: ScriptedTargetConfig = ScriptedTargetConfig()
-    pebble: PebbleConfig = PebbleConfig()
+    collector: Literal["scripted", "pebble"]
+    episode_length: int = Field(ge=10, le=500)
+    segment_length: int = Field(ge=2, le=500, description="H of the candidate segments")
+    num_segments: int = Field(ge=2, le=10_000_000, description="candidate segments drawn for labelling")
+    scripted: ScriptedTargetConfig
+    pebble: PebbleConfig
 
     @model_validator(mode="after")
     def _segments_fit(self) -> "TargetConfig":
@@ -156,6 +160,13 @@ class TargetConfig(Section):
             raise ValueError(
                 f"segment_length={self.segment_length} exceeds episode_length={self.episode_length}"
             )
+        s = self.scripted  # Meta-World episodes never end early: every one has episode_length steps
+        episodes = len(s.random_action_probs) * s.episodes_per_level + s.random_episodes
+        windows = episodes * (self.episode_length - self.segment_length + 1)
+        if self.collector == "scripted" and self.num_segments > windows:
+            raise ValueError(f"num_segments={self.num_segments} exceeds the {windows} distinct {self.segment_length}-step "
+                             f"windows of the scripted dataset ({episodes} episodes of {self.episode_length} steps); "
+                             "lower it or collect more episodes")
         return self
 
 
@@ -168,27 +179,28 @@ class RobomimicConfig(Section):
     scripted teacher that defines the store's rewards (pipeline/collect/robomimic_hdf5.py).
     """
 
-    collector: Literal["scripted_mh", "robomimic_hdf5"] = "scripted_mh"
+    collector: Literal["scripted_mh", "robomimic_hdf5"]
     horizons: dict[Literal["lift", "can", "square"], int] = Field(
-        default_factory=lambda: {"lift": 400, "can": 500, "square": 800},
-        description="max steps of a demonstration / evaluation episode per task")
-    demos_per_operator: int = Field(50, ge=1, le=100_000, description="Robomimic MH: 50 per operator, 6 operators")
-    levels: tuple[Literal["better", "okay", "worse"], ...] = Field(("better", "okay", "worse"), min_length=1)
-    linger: int = Field(5, ge=0, le=1000, description="steps a demo goes on after the first success")
+        description="max steps of a demonstration / evaluation episode, for each of lift, can and square")
+    demos_per_operator: int = Field(ge=1, le=100_000, description="Robomimic MH: 50 per operator, 6 operators")
+    levels: tuple[Literal["better", "okay", "worse"], ...] = Field(min_length=1)
+    linger: int = Field(ge=0, le=1000, description="steps a demo goes on after the first success")
     oracle: Literal["proficiency", "dense_progress", "sparse"] = Field(
-        "proficiency", description="teacher: higher level first, then dense progress | dense progress | sparse success")
-    segment_length: int = Field(100, ge=2, le=1000, description="H of source trajectories and target segments (paper: 100)")
-    num_segments: int = Field(500, ge=2, le=10_000_000, description="candidate target segments drawn for labelling")
+        description="teacher: higher level first, then dense progress | dense progress | sparse success")
+    segment_length: int = Field(ge=2, le=1000, description="H of source trajectories and target segments (paper: 100)")
+    num_segments: int = Field(ge=2, le=10_000_000, description="candidate target segments drawn for labelling")
     hdf5_paths: dict[Literal["lift", "can", "square"], str] = Field(
-        default_factory=dict, description="robomimic_hdf5: low_dim.hdf5 per task, e.g. {can: /data/can/mh/low_dim.hdf5}")
-    filter_key: str | None = Field(None, description="robomimic_hdf5: only demos of mask/<filter_key>, e.g. train")
-    source_best: int = Field(2, ge=0, le=1000, description="source: the best demos by the oracle (paper: 2)")
-    source_random: int = Field(2, ge=0, le=1000, description="source: uniform-random trajectories (paper: 2)")
+        description="robomimic_hdf5: low_dim.hdf5 per task, e.g. {can: /data/can/mh/low_dim.hdf5}")
+    filter_key: str | None = Field(description="robomimic_hdf5: only demos of mask/<filter_key>, e.g. train")
+    source_best: int = Field(ge=0, le=1000, description="source: the best demos by the oracle (paper: 2)")
+    source_random: int = Field(ge=0, le=1000, description="source: uniform-random trajectories (paper: 2)")
 
     @model_validator(mode="after")
     def _source_has_pairs(self) -> "RobomimicConfig":
         if self.source_best + self.source_random < 2:
             raise ValueError("source_best + source_random must be at least 2 (pairs need two trajectories)")
+        if set(self.horizons) != {"lift", "can", "square"}:
+            raise ValueError(f"horizons must give lift, can and square, got {sorted(self.horizons)}")
         if any(h < self.segment_length for h in self.horizons.values()):
             raise ValueError(f"every horizon must be >= segment_length={self.segment_length}, got {self.horizons}")
         return self
@@ -200,21 +212,28 @@ class PTConfig(Section):
     RPT and PT+Semi share this architecture and schedule; they add the ``rpt`` / ``semi`` groups.
     """
 
-    embed_dim: int = Field(256, ge=8, le=4096, description="token embedding (paper: 256)")
-    num_layers: int = Field(1, ge=1, le=24, description="causal GPT blocks")
-    num_heads: int = Field(4, ge=1, le=64, description="heads of the causal blocks")
-    pref_attn_dim: int = Field(256, ge=1, le=4096, description="query/key size of the preference attention layer")
-    dropout: float = Field(0.1, ge=0.0, lt=1.0, description="embedding, attention and residual dropout")
-    batch_size: int = Field(256, ge=1, le=65536, description="labelled pairs per step")
-    epochs: int = Field(100, ge=1, le=1_000_000, description="passes over the training pairs")
-    lr: float = Field(1.0e-4, gt=0.0, le=1.0, description="AdamW peak learning rate")
-    weight_decay: float = Field(1.0e-4, ge=0.0, le=1.0)
-    betas: tuple[float, float] = (0.9, 0.99)
-    warmup_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="share of steps of linear warm-up before the cosine decay")
-    holdout_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="labels held out to pick the best checkpoint")
-    eval_every: int = Field(1, ge=1, le=100000, description="epochs between held-out evaluations")
-    relabel_batch: int = Field(1024, ge=1, le=1_000_000, description="windows per relabelling forward pass")
-    threads: int = Field(0, ge=0, le=256, description="torch CPU threads (0 = all); 1 is faster on a shared CPU")
+    embed_dim: int = Field(ge=8, le=4096, description="token embedding (paper: 256)")
+    num_layers: int = Field(ge=1, le=24, description="causal GPT blocks")
+    num_heads: int = Field(ge=1, le=64, description="heads of the causal blocks")
+    pref_attn_dim: int = Field(ge=1, le=4096, description="query/key size of the preference attention layer")
+    dropout: float = Field(ge=0.0, lt=1.0, description="embedding, attention and residual dropout")
+    batch_size: int = Field(ge=1, le=65536, description="labelled pairs per step")
+    epochs: int = Field(ge=1, le=1_000_000, description="passes over the training pairs")
+    lr: float = Field(gt=0.0, le=1.0, description="AdamW peak learning rate")
+    weight_decay: float = Field(ge=0.0, le=1.0)
+    betas: tuple[float, float]
+    warmup_fraction: float = Field(ge=0.0, lt=1.0, description="share of steps of linear warm-up before the cosine decay")
+    holdout_fraction: float = Field(gt=0.0, lt=1.0, description="labels held out to pick the best checkpoint")
+    eval_every: int = Field(ge=1, le=100000, description="epochs between held-out evaluations")
+    relabel_batch: int = Field(ge=1, le=1_000_000, description="windows per relabelling forward pass")
+    threads: int = Field(ge=0, le=256, description="torch CPU threads (0 = all); 1 is faster on a shared CPU")
+
+    @field_validator("betas")
+    @classmethod
+    def _adam_betas(cls, betas: tuple[float, float]) -> tuple[float, float]:
+        if not all(0.0 <= b < 1.0 for b in betas):
+            raise ValueError("AdamW's betas are decay rates: each must be in [0, 1)")
+        return betas
 
     @model_validator(mode="after")
     def _heads_divide(self) -> "PTConfig":
@@ -226,34 +245,34 @@ class PTConfig(Section):
 class RPTConfig(Section):
     """Robust PT (paper Eq. 7-10): Gaussian per-step rewards, sampled-reward CE and an entropy floor."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False, populate_by_name=True)
 
-    lambda_: float = Field(0.1, alias="lambda", ge=0.0, le=1000.0, description="weight of the sampled-reward CE")
-    alpha: float = Field(0.01, ge=0.0, le=1000.0, description="weight of the entropy floor")
-    eta: float = Field(100.0, ge=-1.0e6, le=1.0e6, description="entropy margin (nats)")
-    samples: int = Field(5, ge=1, le=1000, description="K reparameterised reward samples per pair")
+    lambda_: float = Field(alias="lambda", ge=0.0, le=1000.0, description="weight of the sampled-reward CE")
+    alpha: float = Field(ge=0.0, le=1000.0, description="weight of the entropy floor")
+    eta: float = Field(ge=-1.0e6, le=1.0e6, description="entropy margin (nats)")
+    samples: int = Field(ge=1, le=1000, description="K reparameterised reward samples per pair")
     entropy_reduction: Literal["sum", "mean"] = Field(
-        "sum", description="sum: joint entropy of the segment's per-step Gaussians; mean: per-step entropy"
+        description="sum: joint entropy of the segment's per-step Gaussians; mean: per-step entropy"
     )
-    aggregate: Literal["sum", "mean"] = Field("sum", description="segment score: sum (Bradley-Terry, Eq. 1) or mean of per-step rewards")
-    min_log_var: float = Field(-10.0, ge=-30.0, le=0.0, description="soft lower bound of the log-variance")
-    max_log_var: float = Field(10.0, ge=0.0, le=30.0, description="soft upper bound of the log-variance")
+    aggregate: Literal["sum", "mean"] = Field(description="segment score: sum (Bradley-Terry, Eq. 1) or mean of per-step rewards")
+    min_log_var: float = Field(ge=-30.0, le=0.0, description="soft lower bound of the log-variance")
+    max_log_var: float = Field(ge=0.0, le=30.0, description="soft upper bound of the log-variance")
 
 
 class SemiConfig(Section):
     """PT+Semi (SURF): pseudo-labels for unlabelled target pairs the model is confident about."""
 
-    tau: float = Field(0.99, gt=0.5, lt=1.0, description="confidence threshold of a pseudo-label")
-    lambda_semi: float = Field(1.0, ge=0.0, le=1000.0, description="weight of the pseudo-label CE")
-    unlabeled_batch: int = Field(256, ge=1, le=65536, description="unlabelled pairs drawn per step")
+    tau: float = Field(gt=0.5, lt=1.0, description="confidence threshold of a pseudo-label")
+    lambda_semi: float = Field(ge=0.0, le=1000.0, description="weight of the pseudo-label CE")
+    unlabeled_batch: int = Field(ge=1, le=65536, description="unlabelled pairs drawn per step")
 
 
 class IQLSuiteOverride(Section):
     """IQL settings that differ for one benchmark suite (paper Table 4: Robomimic uses beta 0.5 and
     actor dropout 0.1); a key left null keeps the shared value."""
 
-    temperature: float | None = Field(None, ge=0.0, le=1000.0, description="beta of the advantage weights")
-    dropout: float | None = Field(None, ge=0.0, lt=1.0, description="actor dropout")
+    temperature: float | None = Field(ge=0.0, le=1000.0, description="beta of the advantage weights")
+    dropout: float | None = Field(ge=0.0, lt=1.0, description="actor dropout")
 
 
 class IQLConfig(Section):
@@ -261,22 +280,21 @@ class IQLConfig(Section):
     a run trains in one batched model (pipeline/rl/iql.py). The shared values are Meta-World's;
     ``robomimic`` overrides some of them when the target is a Robomimic task (:meth:`for_task`)."""
 
-    hidden: tuple[int, ...] = Field((256, 256), min_length=1, description="actor, critic and value MLP widths")
-    learning_rate: float = Field(3e-4, gt=0.0, le=1.0, description="Adam, all three networks")
-    actor_schedule: Literal["cosine", "constant"] = Field("cosine", description="IQL decays the actor's rate to 0 over `steps`")
-    discount: float = Field(0.99, ge=0.0, le=1.0)
-    expectile: float = Field(0.7, gt=0.0, lt=1.0, description="tau of the value's expectile regression")
-    temperature: float = Field(3.0, ge=0.0, le=1000.0, description="beta of the advantage weights (3.0 Meta-World, 0.5 Robomimic)")
-    max_weight: float = Field(100.0, gt=0.0, le=1e6, description="exp-advantage weights are clipped here (as IQL)")
-    dropout: float = Field(0.0, ge=0.0, lt=1.0, description="actor dropout (0 Meta-World, 0.1 Robomimic)")
-    tau: float = Field(0.005, gt=0.0, le=1.0, description="Polyak rate of the target critics")
-    steps: int = Field(5000, ge=1, le=100_000_000, description="gradient steps")
-    batch_size: int = Field(256, ge=1, le=65536, description="transitions per seed per step")
-    eval_interval: int = Field(1000, ge=1, le=100_000_000, description="steps between learning-curve evaluations")
-    normalise_ground_truth: bool = Field(True, description="scale true rewards by episode_length / (max return - min return), as IQL")
-    threads: int = Field(1, ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
-    robomimic: IQLSuiteOverride = Field(
-        IQLSuiteOverride(temperature=0.5, dropout=0.1), description="applied for Robomimic targets (paper: 0.5, 0.1)")
+    hidden: tuple[int, ...] = Field(min_length=1, description="actor, critic and value MLP widths")
+    learning_rate: float = Field(gt=0.0, le=1.0, description="Adam, all three networks")
+    actor_schedule: Literal["cosine", "constant"] = Field(description="IQL decays the actor's rate to 0 over `steps`")
+    discount: float = Field(ge=0.0, le=1.0)
+    expectile: float = Field(gt=0.0, lt=1.0, description="tau of the value's expectile regression")
+    temperature: float = Field(ge=0.0, le=1000.0, description="beta of the advantage weights (3.0 Meta-World, 0.5 Robomimic)")
+    max_weight: float = Field(gt=0.0, le=1e6, description="exp-advantage weights are clipped here (as IQL)")
+    dropout: float = Field(ge=0.0, lt=1.0, description="actor dropout (0 Meta-World, 0.1 Robomimic)")
+    tau: float = Field(gt=0.0, le=1.0, description="Polyak rate of the target critics")
+    steps: int = Field(ge=1, le=100_000_000, description="gradient steps")
+    batch_size: int = Field(ge=1, le=65536, description="transitions per seed per step")
+    eval_interval: int = Field(ge=1, le=100_000_000, description="steps between learning-curve evaluations")
+    normalise_ground_truth: bool = Field(description="scale true rewards by episode_length / (max return - min return), as IQL")
+    threads: int = Field(ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
+    robomimic: IQLSuiteOverride = Field(description="applied for Robomimic targets (paper: 0.5, 0.1)")
 
     def for_task(self, task: str) -> "IQLConfig":
         """The settings IQL uses on ``task``: the shared ones, with the suite's overrides applied."""
@@ -291,56 +309,59 @@ class IQLConfig(Section):
 class IPLConfig(Section):
     """Inverse Preference Learning (Hejna and Sadigh 2023), IQL variant (pipeline/rl/ipl.py): no
     reward model; r = Q(s, a) - gamma V(s') is fit to the label pairs (Bradley-Terry) with a
-    chi-squared penalty on r. Defaults: the IPL repo's configs/metaworld/ipl_iql.yaml."""
+    chi-squared penalty on r. Paper values: the IPL repo's configs/metaworld/ipl_iql.yaml."""
 
-    hidden: tuple[int, ...] = Field((256, 256, 256), min_length=1, description="actor, critic and value MLP widths")
-    learning_rate: float = Field(3e-4, gt=0.0, le=1.0, description="Adam, all three networks")
-    actor_schedule: Literal["cosine", "constant"] = Field("constant", description="IPL keeps the actor's rate constant")
-    discount: float = Field(0.99, ge=0.0, le=1.0)
-    expectile: float = Field(0.75, gt=0.0, lt=1.0, description="tau of the value's expectile regression")
-    temperature: float = Field(3.0, ge=0.0, le=1000.0, description="1 / beta of the advantage weights (IPL: beta 0.3333)")
-    max_weight: float = Field(100.0, gt=0.0, le=1e6, description="exp-advantage weights are clipped here (IPL clip_score)")
-    dropout: float = Field(0.0, ge=0.0, lt=1.0, description="actor dropout")
-    tau: float = Field(0.005, gt=0.0, le=1.0, description="Polyak rate of the target critics")
-    chi2_coeff: float = Field(3.0, ge=0.0, le=1e6, description="weight of the chi-squared penalty mean(r^2)")
-    chi2_replay_weight: float = Field(0.5, ge=0.0, le=1.0, description="share of the chi-squared term on offline (vs segment) transitions")
-    value_replay_weight: float = Field(0.5, ge=0.0, le=1.0, description="share of the value loss on offline transitions")
-    policy_replay_weight: float = Field(0.5, ge=0.0, le=1.0, description="share of the actor loss on offline transitions")
-    steps: int = Field(200_000, ge=1, le=100_000_000, description="gradient steps")
-    batch_size: int = Field(256, ge=1, le=65536, description="offline transitions per seed per step")
-    feedback_batch_size: int = Field(16, ge=1, le=65536, description="label pairs per seed per step")
-    segment_subsample: int = Field(16, ge=2, le=1000, description="random crop of each segment (steps; capped at the segment length)")
-    eval_interval: int = Field(2500, ge=1, le=100_000_000, description="steps between learning-curve evaluations")
-    threads: int = Field(1, ge=0, le=256, description="torch CPU threads; 0 = torch's default")
+    hidden: tuple[int, ...] = Field(min_length=1, description="actor, critic and value MLP widths")
+    learning_rate: float = Field(gt=0.0, le=1.0, description="Adam, all three networks")
+    actor_schedule: Literal["cosine", "constant"] = Field(description="IPL keeps the actor's rate constant")
+    discount: float = Field(ge=0.0, le=1.0)
+    expectile: float = Field(gt=0.0, lt=1.0, description="tau of the value's expectile regression")
+    temperature: float = Field(ge=0.0, le=1000.0, description="1 / beta of the advantage weights (IPL: beta 0.3333)")
+    max_weight: float = Field(gt=0.0, le=1e6, description="exp-advantage weights are clipped here (IPL clip_score)")
+    dropout: float = Field(ge=0.0, lt=1.0, description="actor dropout")
+    tau: float = Field(gt=0.0, le=1.0, description="Polyak rate of the target critics")
+    chi2_coeff: float = Field(ge=0.0, le=1e6, description="weight of the chi-squared penalty mean(r^2)")
+    chi2_replay_weight: float = Field(ge=0.0, le=1.0, description="share of the chi-squared term on offline (vs segment) transitions")
+    value_replay_weight: float = Field(ge=0.0, le=1.0, description="share of the value loss on offline transitions")
+    policy_replay_weight: float = Field(ge=0.0, le=1.0, description="share of the actor loss on offline transitions")
+    steps: int = Field(ge=1, le=100_000_000, description="gradient steps")
+    batch_size: int = Field(ge=1, le=65536, description="offline transitions per seed per step")
+    feedback_batch_size: int = Field(ge=1, le=65536, description="label pairs per seed per step")
+    segment_subsample: int = Field(ge=2, le=1000, description="random crop of each segment (steps; capped at the segment length)")
+    eval_interval: int = Field(ge=1, le=100_000_000, description="steps between learning-curve evaluations")
+    threads: int = Field(ge=0, le=256, description="torch CPU threads; 0 = torch's default")
 
     def iql_view(self) -> IQLConfig:
         """The IQL settings of the same networks: what the checkpoint records, so `load_policy` rebuilds it."""
-        return IQLConfig(**{k: getattr(self, k) for k in IQLConfig.model_fields if k in type(self).model_fields})
+        shared = {k: getattr(self, k) for k in IQLConfig.model_fields if k in type(self).model_fields}
+        # IPL trains on no ground-truth reward and has no per-suite overrides: record both as off
+        return IQLConfig(**shared, normalise_ground_truth=False,
+                         robomimic=IQLSuiteOverride(temperature=None, dropout=None))
 
 
 class EvalConfig(Section):
     """Deterministic-policy evaluation on seeded environments (pipeline/evaluate.py)."""
 
-    episodes: int = Field(50, ge=1, le=100_000, description="final-evaluation episodes per seed")
-    curve_episodes: int = Field(10, ge=1, le=100_000, description="episodes per seed at each learning-curve point")
-    num_envs: int = Field(10, ge=1, le=1024, description="environments stepped together (batched inference)")
-    episode_length: int = Field(500, ge=1, le=500, description="steps per evaluation episode")
-    env_seed: int = Field(1_000_000, ge=0, le=2**31 - 1, description="episode k runs on env seed env_seed + k")
+    episodes: int = Field(ge=1, le=100_000, description="final-evaluation episodes per seed")
+    curve_episodes: int = Field(ge=1, le=100_000, description="episodes per seed at each learning-curve point")
+    num_envs: int = Field(ge=1, le=1024, description="environments stepped together (batched inference)")
+    episode_length: int = Field(ge=1, le=500, description="steps per evaluation episode")
+    env_seed: int = Field(ge=0, le=2**31 - 1, description="episode k runs on env seed env_seed + k")
 
 
 class VideoConfig(Section):
     """Off-screen rollout videos of the final policy (pipeline/video.py)."""
 
-    enabled: bool = Field(True, description="false in tests and CI")
-    episodes: int = Field(2, ge=1, le=100)
-    seed_index: int = Field(0, ge=0, le=1000, description="which seed of the run (index into its seeds)")
-    frame_every: int = Field(4, ge=1, le=100, description="render every Nth step")
-    size: int = Field(240, ge=16, le=2048, description="frame width = height in pixels")
-    camera: str = Field("corner", min_length=1, description="Meta-World camera name")
-    robomimic_camera: str = Field("agentview", min_length=1, description="robosuite camera name for Robomimic tasks")
-    fps: int = Field(15, ge=1, le=120)
-    format: Literal["gif", "mp4"] = Field("gif", description="mp4 needs imageio-ffmpeg")
-    backend: Literal["auto", "osmesa", "egl"] = Field("auto", description="MUJOCO_GL; auto = egl with CUDA, else osmesa")
+    enabled: bool = Field(description="false in tests and CI")
+    episodes: int = Field(ge=1, le=100)
+    seed_index: int = Field(ge=0, le=1000, description="which seed of the run (index into its seeds)")
+    frame_every: int = Field(ge=1, le=100, description="render every Nth step")
+    size: int = Field(ge=16, le=2048, description="frame width = height in pixels")
+    camera: str = Field(min_length=1, description="Meta-World camera name")
+    robomimic_camera: str = Field(min_length=1, description="robosuite camera name for Robomimic tasks")
+    fps: int = Field(ge=1, le=120)
+    format: Literal["gif", "mp4"] = Field(description="mp4 needs imageio-ffmpeg")
+    backend: Literal["auto", "osmesa", "egl"] = Field(description="MUJOCO_GL; auto = egl with CUDA, else osmesa")
 
 
 CostName = Literal["euclidean", "cosine"]
@@ -359,20 +380,20 @@ class CPAConfig(Section):
     One setting for every pair (nothing here is tuned per pair).
     """
 
-    clusters: int = Field(2, ge=2, le=64, description="K-means clusters over the target segments (paper: 2)")
-    batch_size: int = Field(4, ge=2, le=256, description="N: target segments per GW problem (paper: 4)")
-    kmeans_restarts: int = Field(10, ge=1, le=1000, description="K-means n_init")
+    clusters: int = Field(ge=2, le=64, description="K-means clusters over the target segments (paper: 2)")
+    batch_size: int = Field(ge=2, le=256, description="N: target segments per GW problem (paper: 4)")
+    kmeans_restarts: int = Field(ge=1, le=1000, description="K-means n_init")
     normalise: Literal["standard", "none"] = Field(
-        "none", description="none: raw (obs, action) as the paper's Algorithm 1 | standard: z-score every channel")
-    cost: CostName = Field("euclidean", description="distance between flattened segments (paper: euclidean)")
-    epsilon: float = Field(0.05, gt=0.0, le=10.0, description="entropic regularisation (costs are scaled to [0, 1])")
-    max_iter: int = Field(200, ge=1, le=100_000, description="outer GW iterations")
-    tol: float = Field(1e-9, gt=0.0, le=1.0, description="outer stop: Frobenius change of the plan")
-    sinkhorn_max_iter: int = Field(2000, ge=10, le=1_000_000)
-    sinkhorn_tol: float = Field(1e-6, gt=0.0, le=1.0, description="relative row-marginal violation")
-    marginal_tol: float = Field(1e-3, gt=0.0, le=1.0, description="reject plans whose marginals are off by more (relative)")
-    threshold: float = Field(0.5, ge=0.0, le=1.0, description="binarise the min-max normalised score here")
-    max_failure_fraction: float = Field(0.5, ge=0.0, le=1.0, description="give up when more problems fail than this")
+        description="none: raw (obs, action) as the paper's Algorithm 1 | standard: z-score every channel")
+    cost: CostName = Field(description="distance between flattened segments (paper: euclidean)")
+    epsilon: float = Field(gt=0.0, le=10.0, description="entropic regularisation (costs are scaled to [0, 1])")
+    max_iter: int = Field(ge=1, le=100_000, description="outer GW iterations")
+    tol: float = Field(gt=0.0, le=1.0, description="outer stop: Frobenius change of the plan")
+    sinkhorn_max_iter: int = Field(ge=10, le=1_000_000)
+    sinkhorn_tol: float = Field(gt=0.0, le=1.0, description="relative row-marginal violation")
+    marginal_tol: float = Field(gt=0.0, le=1.0, description="reject plans whose marginals are off by more (relative)")
+    threshold: float = Field(ge=0.0, le=1.0, description="binarise the min-max normalised score here")
+    max_failure_fraction: float = Field(ge=0.0, le=1.0, description="give up when more problems fail than this")
 
     @model_validator(mode="after")
     def _batch_splits(self) -> "CPAConfig":
@@ -388,44 +409,42 @@ class NoKnobsConfig(Section):
 class FusedCPAConfig(Section):
     """cpa_fused: fused GW, the GW term plus a cross-task cost on action-only segment features."""
 
-    alpha: float = Field(0.5, ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the action cost")
+    alpha: float = Field(ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the action cost")
     action_features: tuple[ActionFeature, ...] = Field(
-        ("magnitude", "smoothness", "autocorrelation", "spread"), min_length=1,
-        description="per segment: mean |a|, mean |a_t+1 - a_t|, lag-1 autocorrelation, per-dim std")
+        min_length=1, description="per segment: mean |a|, mean |a_t+1 - a_t|, lag-1 autocorrelation, per-dim std")
 
 
 class NoisyLabelsConfig(Section):
     """noisy: the scripted oracle with a fraction of labels flipped (paper: 0.1, 0.2, 0.3)."""
 
-    flip_fraction: float = Field(0.1, ge=0.0, le=1.0)
+    flip_fraction: float = Field(ge=0.0, le=1.0)
 
 
 class MixedLabelsConfig(Section):
     """mixed (few-shot): oracle_labels scripted labels, the rest CPA (paper: 0, 5, 10, 15, 20 of 100)."""
 
-    oracle_labels: int = Field(10, ge=0, le=10_000_000)
+    oracle_labels: int = Field(ge=0, le=10_000_000)
 
 
 class FewShotOracleConfig(Section):
     """few_shot_oracle: only the scripted labels of the mixed set's oracle pairs (PT's few-shot baseline, Fig. 4)."""
 
-    oracle_labels: int = Field(10, ge=1, le=10_000_000, description="must equal labels.mixed.oracle_labels")
+    oracle_labels: int = Field(ge=1, le=10_000_000, description="must equal labels.mixed.oracle_labels")
 
 
 class LabelsConfig(Section):
     """labels@<source>-<target>-<method>: label sets on target segment pairs, and their accuracy."""
 
-    methods: tuple[LabelMethod, ...] = Field(("scripted", "similarity", "cpa", "cpa_fused"), min_length=1,
-                                             description="a DVC matrix axis")
-    num_labels: int = Field(100, ge=1, le=10_000_000, description="labels per set (paper: 100, 500 or 1000)")
-    num_labels_by_target: dict[str, int] = Field(default_factory=dict, description="per-target override of num_labels")
-    scripted: NoKnobsConfig = NoKnobsConfig()
-    similarity: NoKnobsConfig = NoKnobsConfig()
-    cpa: NoKnobsConfig = NoKnobsConfig()
-    cpa_fused: FusedCPAConfig = FusedCPAConfig()
-    noisy: NoisyLabelsConfig = NoisyLabelsConfig()
-    mixed: MixedLabelsConfig = MixedLabelsConfig()
-    few_shot_oracle: FewShotOracleConfig = FewShotOracleConfig()
+    methods: tuple[LabelMethod, ...] = Field(min_length=1, description="a DVC matrix axis")
+    num_labels: int = Field(ge=1, le=10_000_000, description="labels per set (paper: 100, 500 or 1000)")
+    num_labels_by_target: dict[str, int] = Field(description="per-target override of num_labels")
+    scripted: NoKnobsConfig
+    similarity: NoKnobsConfig
+    cpa: NoKnobsConfig
+    cpa_fused: FusedCPAConfig
+    noisy: NoisyLabelsConfig
+    mixed: MixedLabelsConfig
+    few_shot_oracle: FewShotOracleConfig
 
     @model_validator(mode="after")
     def _few_shot_matches_mixed(self) -> "LabelsConfig":
@@ -451,84 +470,112 @@ class LabelsConfig(Section):
 class ControlConfig(Section):
     """The label-free control run of every target: IQL on a constant (zero) reward."""
 
-    seeds: int = Field(2, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
+    seeds: int = Field(ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
 
 
-class RunConfig(Section):
-    """One row cell of the results table: a pair, a label set, a reward model and a policy learner."""
+class ColumnConfig(Section):
+    """One column of the results table (paper Table 1: PT, PT+Sim, PT+CPA, RPT+CPA, IPL, ...): a label
+    set, a reward model and a policy learner, trained on every (source, target) pair of the params."""
 
-    source: str = Field(description="source task (one of `sources`)")
-    target: str = Field(description="target task (one of `targets`)")
     labels: str = Field(description="label method (one of `labels.methods`)")
     reward: Literal["pt", "rpt", "pt_semi", "none"] = Field(description="reward model trained on the labels (none: IPL's implicit reward)")
-    policy: Literal["iql", "ipl"] = Field("iql", description="iql on the reward model's rewards | ipl straight from the labels")
-    seeds: int = Field(2, ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
+    policy: Literal["iql", "ipl"] = Field(description="iql on the reward model's rewards | ipl straight from the labels")
+    seeds: int = Field(ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
 
     @model_validator(mode="after")
-    def _ipl_has_no_reward_model(self) -> "RunConfig":
+    def _ipl_has_no_reward_model(self) -> "ColumnConfig":
         if (self.policy == "ipl") != (self.reward == "none"):
             raise ValueError(f"policy={self.policy!r} with reward={self.reward!r}: IPL runs take reward 'none', IQL runs a reward model")
         return self
+
+    def run_name(self, source: str, target: str) -> str:
+        """``<source>-<target>-<labels>-<reward>`` (IPL: ``-ipl``): names the cell's stages' outputs."""
+        return f"{source}-{target}-{self.labels}-{self.reward if self.policy == 'iql' else 'ipl'}"
+
+
+class RunConfig(ColumnConfig):
+    """One cell of the results table: a column's method on one (source, target) pair."""
+
+    source: str = Field(description="source task (one of `sources`)")
+    target: str = Field(description="target task (one of `targets`)")
+
+
+def cross_suite(source: str, target: str) -> bool:
+    """Meta-World and Robomimic share no action space: no label method (so no cell) spans them."""
+    from pipeline.envs.robomimic import is_robomimic_task
+
+    return is_robomimic_task(source) != is_robomimic_task(target)
+
+
+def column_cells(columns: tuple[ColumnConfig, ...], sources: tuple[str, ...], targets: tuple[str, ...]) -> dict[str, RunConfig]:
+    """Run name -> cell, for every column on every same-suite pair of ``sources`` x ``targets``; the
+    order of dvc.yaml's matrix (its cross-suite members only write "not applicable" records)."""
+    return {column.run_name(s, t): RunConfig(source=s, target=t, **column.model_dump())
+            for s in sources for t in targets if not cross_suite(s, t) for column in columns}
 
 
 class RBMConfig(Section):
     """Gaussian-Bernoulli RBM of the reconstruction-error measure (Ammar et al. 2014), trained by CD-k."""
 
-    hidden: int = Field(32, ge=1, le=4096, description="binary hidden units")
-    cd_k: int = Field(1, ge=1, le=100, description="Gibbs steps of contrastive divergence")
-    steps: int = Field(300, ge=1, le=1_000_000, description="gradient steps")
-    batch_size: int = Field(64, ge=1, le=100_000)
-    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate")
+    hidden: int = Field(ge=1, le=4096, description="binary hidden units")
+    cd_k: int = Field(ge=1, le=100, description="Gibbs steps of contrastive divergence")
+    steps: int = Field(ge=1, le=1_000_000, description="gradient steps")
+    batch_size: int = Field(ge=1, le=100_000)
+    lr: float = Field(gt=0.0, le=1.0, description="Adam learning rate")
 
 
 class VAEConfig(Section):
     """Per-task VAE of the latent-distance measure: MLP encoder/decoder, Gaussian latent."""
 
-    latent_dim: int = Field(8, ge=1, le=1024)
-    hidden: int = Field(64, ge=1, le=4096, description="width of the one hidden layer of encoder and decoder")
-    steps: int = Field(400, ge=1, le=1_000_000, description="gradient steps")
-    batch_size: int = Field(128, ge=1, le=100_000)
-    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate")
-    beta: float = Field(1.0, ge=0.0, le=100.0, description="weight of the KL term")
+    latent_dim: int = Field(ge=1, le=1024)
+    hidden: int = Field(ge=1, le=4096, description="width of the one hidden layer of encoder and decoder")
+    steps: int = Field(ge=1, le=1_000_000, description="gradient steps")
+    batch_size: int = Field(ge=1, le=100_000)
+    lr: float = Field(gt=0.0, le=1.0, description="Adam learning rate")
+    beta: float = Field(ge=0.0, le=100.0, description="weight of the KL term")
 
 
 class SimilarityConfig(Section):
     """Task-similarity measures between a source and a target (paper Appendix F.1)."""
 
-    max_transitions: int = Field(5000, ge=10, le=10_000_000, description="transitions subsampled per task")
-    holdout_fraction: float = Field(0.2, gt=0.0, lt=1.0, description="source transitions held out from the RBM for the JSD")
-    std_floor: float = Field(0.01, gt=0.0, le=10.0, description="floor on per-channel stds when standardising")
-    jsd_bins: int = Field(30, ge=2, le=10_000, description="shared histogram bins of log reconstruction errors")
-    rbm: RBMConfig = RBMConfig()
-    vae: VAEConfig = VAEConfig()
-    threads: int = Field(1, ge=0, le=256, description="torch CPU threads (0 = all)")
+    max_transitions: int = Field(ge=10, le=10_000_000, description="transitions subsampled per task")
+    holdout_fraction: float = Field(gt=0.0, lt=1.0, description="source transitions held out from the RBM for the JSD")
+    std_floor: float = Field(gt=0.0, le=10.0, description="floor on per-channel stds when standardising")
+    jsd_bins: int = Field(ge=2, le=10_000, description="shared histogram bins of log reconstruction errors")
+    rbm: RBMConfig
+    vae: VAEConfig
+    threads: int = Field(ge=0, le=256, description="torch CPU threads (0 = all)")
 
 
 class Config(Section):
     """Everything in params.yaml."""
 
-    profile: Literal["quick", "paper"] = "quick"
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    sources: tuple[str, ...] = Field(("faucet-close",), min_length=1, description="source tasks (a DVC matrix axis)")
-    targets: tuple[str, ...] = Field(("window-open",), min_length=1, description="target tasks (a DVC matrix axis)")
-    source: SourceConfig = SourceConfig()
-    target: TargetConfig = TargetConfig()
-    robomimic: RobomimicConfig = RobomimicConfig()
-    cpa: CPAConfig = CPAConfig()
-    labels: LabelsConfig = LabelsConfig()
-    sac: SACConfig = SACConfig()
-    pt: PTConfig = PTConfig()
-    rpt: RPTConfig = RPTConfig()
-    pt_semi: SemiConfig = SemiConfig()
-    iql: IQLConfig = IQLConfig()
-    ipl: IPLConfig = IPLConfig()
-    eval: EvalConfig = EvalConfig()
-    video: VideoConfig = VideoConfig()
-    control: ControlConfig = ControlConfig()
-    similarity: SimilarityConfig = SimilarityConfig()
-    runs: dict[str, RunConfig] = Field(default_factory=dict, description="IQL runs on a reward model (a DVC foreach axis)")
-    ipl_runs: dict[str, RunConfig] = Field(default_factory=dict, description="IPL runs, straight from the labels (a DVC foreach axis)")
+    profile: Literal["quick", "paper"]
+    seed: int = Field(ge=0, le=2**31 - 1)
+    device: Literal["auto", "cpu", "cuda"]
+    sources: tuple[str, ...] = Field(min_length=1, description="source tasks (a DVC matrix axis)")
+    targets: tuple[str, ...] = Field(min_length=1, description="target tasks (a DVC matrix axis)")
+    source: SourceConfig
+    target: TargetConfig
+    robomimic: RobomimicConfig
+    cpa: CPAConfig
+    labels: LabelsConfig
+    sac: SACConfig
+    pt: PTConfig
+    rpt: RPTConfig
+    pt_semi: SemiConfig
+    iql: IQLConfig
+    ipl: IPLConfig
+    eval: EvalConfig
+    video: VideoConfig
+    control: ControlConfig
+    similarity: SimilarityConfig
+    # the results table: every column on every same-suite pair of sources x targets (DVC matrix
+    # axes), plus extra cells by name (DVC foreach axes; the studies use these)
+    columns: tuple[ColumnConfig, ...] = Field(description="IQL columns (a reward model's rewards): {labels, reward, policy: iql, seeds}")
+    ipl_columns: tuple[ColumnConfig, ...] = Field(description="IPL columns (straight from the labels): {labels, reward: none, policy: ipl, seeds}")
+    runs: dict[str, RunConfig] = Field(description="extra IQL cells by name: {source, target, labels, reward, policy: iql, seeds}")
+    ipl_runs: dict[str, RunConfig] = Field(description="extra IPL cells by name: {source, target, labels, reward: none, policy: ipl, seeds}")
 
     @field_validator("runs", "ipl_runs")
     @classmethod
@@ -539,23 +586,41 @@ class Config(Section):
         return runs
 
     @model_validator(mode="after")
-    def _runs_refer_to_known_things(self) -> "Config":
-        for group, runs, policy in (("runs", self.runs, "iql"), ("ipl_runs", self.ipl_runs, "ipl")):
-            for name, run in runs.items():
-                if run.policy != policy:
-                    raise ValueError(f"{group}.{name}.policy = {run.policy!r}: {group} holds {policy} runs only")
-            clash = set(self.runs) & set(self.ipl_runs)
-            if clash:
-                raise ValueError(f"run names used in both runs and ipl_runs: {sorted(clash)}")
-        for name, run in {**self.runs, **self.ipl_runs}.items():
-            for key, value, allowed in (
-                ("source", run.source, self.sources),
-                ("target", run.target, self.targets),
-                ("labels", run.labels, self.labels.methods),
-            ):
-                if value not in allowed:
-                    raise ValueError(f"runs.{name}.{key} = {value!r} is not one of {list(allowed)}")
+    def _cells_refer_to_known_things(self) -> "Config":
+        groups = (("columns", dict(enumerate(self.columns)), "iql"), ("ipl_columns", dict(enumerate(self.ipl_columns)), "ipl"),
+                  ("runs", self.runs, "iql"), ("ipl_runs", self.ipl_runs, "ipl"))
+        for group, entries, policy in groups:
+            seen: dict[tuple, str] = {}
+            for key, entry in entries.items():
+                where = f"{group}.{key}"
+                if entry.policy != policy:
+                    raise ValueError(f"{where}.policy = {entry.policy!r}: {group} holds {policy} runs only")
+                checks = [("labels", entry.labels, self.labels.methods)]
+                if isinstance(entry, RunConfig):
+                    checks += [("source", entry.source, self.sources), ("target", entry.target, self.targets)]
+                for field, value, allowed in checks:
+                    if value not in allowed:
+                        raise ValueError(f"{where}.{field} = {value!r} is not one of {list(allowed)}")
+                if isinstance(entry, RunConfig) and cross_suite(entry.source, entry.target):
+                    raise ValueError(f"{where}: {entry.source} -> {entry.target} crosses suites (Meta-World vs Robomimic): no label method applies")
+                method = (entry.labels, entry.reward)
+                if group.endswith("columns") and method in seen:
+                    raise ValueError(f"{where} repeats {seen[method]}: labels {entry.labels!r}, reward {entry.reward!r}")
+                seen[method] = where
+        owner: dict[str, str] = {}
+        for group, cells in (("columns", column_cells(self.columns, self.sources, self.targets)),
+                             ("ipl_columns", column_cells(self.ipl_columns, self.sources, self.targets)),
+                             ("runs", self.runs), ("ipl_runs", self.ipl_runs)):
+            for name in cells:
+                if name in owner:  # one name, one set of stage outputs (data/rewards/<name>, reports/eval/<name>.json, ...)
+                    raise ValueError(f"{group}: run {name!r} is also a cell of {owner[name]}; remove one of them")
+                owner[name] = group
         return self
+
+    def cells(self) -> dict[str, RunConfig]:
+        """Every cell of the results table by run name: the columns' (same-suite pairs only), then the extra runs."""
+        return {**column_cells(self.columns, self.sources, self.targets),
+                **column_cells(self.ipl_columns, self.sources, self.targets), **self.runs, **self.ipl_runs}
 
     @field_validator("sources", "targets")
     @classmethod
@@ -566,20 +631,43 @@ class Config(Section):
             raise ValueError(f"task list has duplicates: {list(tasks)}")
         return tasks
 
+    @model_validator(mode="after")
+    def _label_counts_fit(self) -> "Config":
+        stray = sorted(set(self.labels.num_labels_by_target) - set(self.targets))
+        if stray:
+            raise ValueError(f"labels.num_labels_by_target.{stray[0]}: {stray[0]} is not one of targets {list(self.targets)}")
+        counts = {"labels.num_labels": self.labels.num_labels,
+                  **{f"labels.num_labels_by_target.{t}": n for t, n in self.labels.num_labels_by_target.items()}}
+        if "few_shot_oracle" in self.labels.methods:
+            counts["labels.few_shot_oracle.oracle_labels"] = self.labels.few_shot_oracle.oracle_labels
+        fraction = self.pt.holdout_fraction
+        for key, count in counts.items():
+            if count - heldout_pairs(count, fraction) < 1:
+                enough = next(n for n in itertools.count(2) if n - heldout_pairs(n, fraction) >= 1)
+                raise ValueError(f"{key} = {count} leaves no pair to train a reward model on after holding out "
+                                 f"pt.holdout_fraction = {fraction} of them: need at least {enough}")
+        return self
+
 
 def _format_errors(err: ValidationError, origin: str) -> str:
-    lines = [f"{origin}: {err.error_count()} invalid value(s)"]
-    for item in err.errors():
+    items = err.errors()
+    missing = [".".join(str(p) for p in item["loc"]) for item in items if item["type"] == "missing"]
+    invalid = [item for item in items if item["type"] != "missing"]
+    counts = [f"{len(missing)} missing key(s)"] * bool(missing) + [f"{len(invalid)} invalid value(s)"] * bool(invalid)
+    hint = " (the schema has no defaults; profiles/quick.yaml sets every key)" if missing else ""
+    lines = [f"{origin}: {', '.join(counts)}{hint}"]
+    lines += [f"  {key}: missing" for key in missing]  # one line per key, all of them
+    for item in invalid:
         key = ".".join(str(p) for p in item["loc"]) or "<top level>"
         if item["type"] == "extra_forbidden":
             parent = _section_at(item["loc"][:-1])
             allowed = ", ".join(parent.model_fields) if parent else "?"
             lines.append(f"  {key}: unknown key (allowed here: {allowed})")
             continue
-        if not item["loc"]:  # a cross-field check: its message names the keys itself
-            lines.append(f"  {item['msg'].removeprefix('Value error, ')}")
+        if not item["loc"] or isinstance(item.get("input"), dict):  # a cross-field check: it names the keys itself
+            lines.append(f"  {key + ': ' if item['loc'] else ''}{item['msg'].removeprefix('Value error, ')}")
             continue
-        lines.append(f"  {key} = {item.get('input')!r}: {item['msg']}")
+        lines.append(f"  {key} = {item.get('input')!r}: {item['msg'].removeprefix('Value error, ')}")
     return "\n".join(lines)
 
 
@@ -622,7 +710,7 @@ def load_params(path: Path | str = DEFAULT_PARAMS) -> dict[str, Any]:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {err}") from None
-    return data or {}
+    return {} if data is None else data  # an empty file: every key is reported missing
 
 
 def load_config(path: Path | str = DEFAULT_PARAMS) -> Config:
@@ -633,6 +721,11 @@ def load_config(path: Path | str = DEFAULT_PARAMS) -> Config:
 def to_params(section: BaseModel) -> dict[str, Any]:
     """Plain-JSON view of a section, recorded as provenance in every artifact."""
     return section.model_dump(mode="json")
+
+
+def heldout_pairs(num_pairs: int, holdout_fraction: float) -> int:
+    """Labelled pairs the reward model holds out (pipeline.reward.train.split_pairs): at least one."""
+    return max(1, int(round(holdout_fraction * num_pairs)))
 
 
 def resolve_device(device: str) -> str:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from pipeline.atomic import atomic_write_text
 from pipeline.config import EvalConfig
 from pipeline.envs.metaworld import MetaWorldEnv
 from pipeline.envs.robomimic import RobomimicEnv, is_robomimic_task
@@ -133,14 +134,13 @@ def make_pool(task: str, cfg: EvalConfig, jobs: int) -> EnvPool:
 
 def write_curve(curve: list[dict], seeds: list[int], tsv: Path) -> tuple[Path, Path]:
     """Learning curve for ``dvc plots``: TSV ``step, success_seed<s>..., success_mean`` and the
-    same rows (plus losses) as JSON beside it."""
-    tsv.parent.mkdir(parents=True, exist_ok=True)
+    same rows (plus losses) as JSON beside it, each written atomically."""
     header = ["step", *[f"success_seed{s}" for s in seeds], "success_mean"]
     lines = ["\t".join(header)]
     for row in curve:
         lines.append("\t".join([str(row["step"]), *[f"{x:.4f}" for x in row["success"]], f"{np.mean(row['success']):.4f}"]))
-    tsv.write_text("\n".join(lines) + "\n")
+    atomic_write_text(tsv, "\n".join(lines) + "\n")
     rows = [{"step": r["step"], **{f"success_seed{s}": x for s, x in zip(seeds, r["success"])}, "success_mean": float(np.mean(r["success"])), **{f"{k}_mean": float(np.mean(v)) for k, v in r.items() if k not in ("step", "success")}} for r in curve]
     js = tsv.with_suffix(".json")
-    js.write_text(json.dumps(rows, indent=1))
+    atomic_write_text(js, json.dumps(rows, indent=1) + "\n")
     return tsv, js

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from pipeline.atomic import atomic_file
 
 # (label method, reward model, policy algorithm) -> the paper's column name
 METHOD_COLUMNS = {
@@ -66,9 +69,9 @@ def results_table(
 ) -> str:
     """Markdown table: one row per pair, each cell `ours (paper)`, success in percent."""
     rows_paper = paper["table1_main"]["rows"]
-    columns = [c for c in COLUMN_ORDER if any(r.column == c for r in results)]
-    columns += sorted({r.column for r in results} - set(columns))
-    pairs = sorted({r.pair for r in results} | set(cpa_accuracy))
+    present = {r.column for r in results} | {column for _, column in (not_applicable or {})}  # n/a cells show their reason
+    columns = [c for c in COLUMN_ORDER if c in present] + sorted(present - set(COLUMN_ORDER))
+    pairs = sorted({r.pair for r in results} | set(cpa_accuracy) | {pair for pair, _ in (not_applicable or {})})
     header = "| pair | " + " | ".join(columns) + " | CPA acc. |"
     lines = [header, "|" + " --- |" * (len(columns) + 2)]
     by_key = {(r.pair, r.column): r for r in results}
@@ -98,21 +101,27 @@ def control_run_name(target: str) -> str:
     return f"control-{target}"
 
 
-def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, float], list[str]]:
-    """Read every run's evaluation and every CPA label set's accuracy; list what is missing."""
-    results, missing = [], []
-    all_runs = {**cfg.runs, **cfg.ipl_runs}
-    named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in all_runs.items()]
-    targets_in_runs = sorted({run.target for run in all_runs.values()})
-    for target in targets_in_runs:
-        for source in sorted({r.source for r in all_runs.values() if r.target == target}):
+def table_entries(cfg) -> list[tuple[str, str, str]]:
+    """(run name, "<source>-><target>", column) of every cell, and of the control on each cell's pair."""
+    cells = cfg.cells()
+    named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in cells.items()]
+    for target in sorted({run.target for run in cells.values()}):
+        for source in sorted({r.source for r in cells.values() if r.target == target}):
             named.append((control_run_name(target), f"{source}->{target}", CONTROL_COLUMN))
-    for name, pair, column in named:
+    return named
+
+
+def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, float], list[str]]:
+    """Read every cell's evaluation and every CPA label set's accuracy; list what is missing. A cell
+    whose evaluation says ``applicable: false`` is neither (its label set gives the reason)."""
+    results, missing = [], []
+    all_runs = cfg.cells()
+    for name, pair, column in table_entries(cfg):
         metrics = read_json(reports / "eval" / f"{name}.json")
         if metrics is None:
             missing.append(f"reports/eval/{name}.json")
-            continue
-        results.append(RunResult(pair=pair, column=column, success=[float(s) for s in metrics["success"]]))
+        elif metrics.get("applicable", True):
+            results.append(RunResult(pair=pair, column=column, success=[float(s) for s in metrics["success"]]))
     accuracy = {}
     for run in all_runs.values():
         if run.labels == "cpa":
@@ -125,7 +134,7 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
 def not_applicable_cells(cfg, reports: Path) -> dict[tuple[str, str], str]:
     """(pair, column) -> reason, for the table's pairs whose label set of a method is not applicable
     (e.g. PT+Sim between tasks whose observation dimensions differ)."""
-    pairs = {(r.source, r.target) for r in {**cfg.runs, **cfg.ipl_runs}.values()}
+    pairs = {(r.source, r.target) for r in cfg.cells().values()}
     cells = {}
     for source, target in sorted(pairs):
         for labels in {labels for labels, _, _ in METHOD_COLUMNS}:  # each label file read once
@@ -158,7 +167,7 @@ def plot_curves(cfg, reports: Path, out: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(cfg.runs) + list(cfg.ipl_runs) + [control_run_name(t) for t in sorted(set(cfg.targets))]
+    names = list(cfg.cells()) + [control_run_name(t) for t in sorted(set(cfg.targets))]
     curves = {n: read_json(reports / "curves" / f"{n}.json") for n in names}
     curves = {n: c for n, c in curves.items() if c}
     if not curves:
@@ -170,17 +179,29 @@ def plot_curves(cfg, reports: Path, out: Path) -> Path | None:
     ax.set_ylabel("success rate (%)")
     ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
-    out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
+    with atomic_file(out) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
     return out
+
+
+def video_links(cfg, reports: Path) -> list[tuple[str, str]]:
+    """(file name, link relative to the report) of each table entry's video, as its evaluation
+    recorded it: the report reads reports/eval (a dep of its stage), never the untracked videos folder."""
+    links = {}
+    for name, _, _ in table_entries(cfg):
+        video = (read_json(reports / "eval" / f"{name}.json") or {}).get("video")
+        if video:
+            path = Path(video["path"])  # relative to where both stages run: the repository root
+            links[path.name] = Path(os.path.relpath(path, reports)).as_posix()
+    return sorted(links.items())
 
 
 def build_report(cfg, reports: Path, paper: dict[str, Any]) -> str:
     results, accuracy, missing = collect_results(cfg, reports)
     curves_png = plot_curves(cfg, reports, reports / "plots" / "learning_curves.png")
-    videos = sorted((reports / "videos").glob("*")) if (reports / "videos").is_dir() else []
+    videos = video_links(cfg, reports)
     parts = [
         "# Results",
         "",
@@ -203,7 +224,7 @@ def build_report(cfg, reports: Path, paper: dict[str, Any]) -> str:
     if curves_png:
         parts += ["", "## Learning curves", "", f"![learning curves]({curves_png.relative_to(reports)})"]
     if videos:
-        parts += ["", "## Videos", ""] + [f"- [{v.name}]({v.relative_to(reports)})" for v in videos]
+        parts += ["", "## Videos", ""] + [f"- [{name}]({link})" for name, link in videos]
     if missing:
         parts += ["", "## Missing", ""] + [f"- {m} (stage not run)" for m in missing]
     return "\n".join(parts) + "\n"

@@ -1,10 +1,11 @@
 """The paper's studies as DVC experiments: what each one queues, and its table from `dvc exp show`.
 
 A study is a list of experiments on one axis (a parameter, or the label set). Every experiment
-replaces ``runs`` by the study's own runs (named ``<source>-<target>-<labels>-<reward>`` like the
-main table's) and sets the axis value with ``-S`` overrides, so one queued experiment trains only
-the cells that the study compares; the stages it shares with other experiments (source, target,
-label sets) come from DVC's run cache.
+empties the table's ``columns`` (its pairs need not be a sources x targets rectangle), replaces
+``runs`` by the study's own cells (named ``<source>-<target>-<labels>-<reward>`` like the main
+table's) and sets the axis value with ``-S`` overrides, so one queued experiment trains only the
+cells that the study compares; the stages it shares with other experiments (source, target, label
+sets) come from DVC's run cache.
 
 The quick profile adds ``QUICK_BUDGET`` (half the IQL steps, fewer evaluation episodes, no videos)
 so that every study fits a 2-core machine; the paper profile runs the same experiments at full size on the
@@ -16,6 +17,8 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+
+from pipeline.atomic import atomic_file, atomic_write_text
 
 Pair = tuple[str, str]
 
@@ -156,7 +159,8 @@ def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: 
     targets = sorted({p[1] for p in pairs})
     overrides = [f"sources=[{', '.join(sources)}]", f"targets=[{', '.join(targets)}]",
                  f"labels.methods=[{', '.join(study.label_methods(point))}]",
-                 "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}", *point.overrides]
+                 "columns=[]", "ipl_columns=[]", "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}",
+                 *point.overrides]
     return overrides + (quick_budget(cfg) if cfg.profile == "quick" else [])
 
 
@@ -294,7 +298,8 @@ def plot(study: Study, rows: list[dict], path) -> None:
     if lines:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
 
 
@@ -343,7 +348,8 @@ def similarity_plot(rows: list[dict], path) -> None:
         ax.set_xlabel(measure)
         ax.set_ylabel("CPA accuracy (%)")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
 
 
@@ -355,10 +361,10 @@ def write_report(study: Study, rows: list[dict], paper: dict, budget: str, out_d
     out_dir.mkdir(parents=True, exist_ok=True)
     md, js, png = (out_dir / f"{study.name}{ext}" for ext in (".md", ".json", ".png"))
     if study.name == "task-similarity":
-        md.write_text(similarity_markdown(study, rows))
+        atomic_write_text(md, similarity_markdown(study, rows))
         similarity_plot(rows, png)
     else:
-        md.write_text(markdown(study, rows, paper, budget))
+        atomic_write_text(md, markdown(study, rows, paper, budget))
         plot(study, rows, png)
-    js.write_text(json.dumps({"study": study.name, "axis": study.axis, "rows": rows}, indent=2))
+    atomic_write_text(js, json.dumps({"study": study.name, "axis": study.axis, "rows": rows}, indent=2))
     return [md, js, png]

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from pipeline.atomic import atomic_file
 from pipeline.config import VideoConfig
 from pipeline.envs.robomimic import is_robomimic_task
 from pipeline.evaluate import BatchPolicy, EnvPool
@@ -66,16 +67,16 @@ def write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:
     """GIF through Pillow; MP4 through imageio's ffmpeg plugin (``pip install imageio-ffmpeg``)."""
     import imageio.v3 as iio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     if not frames:
         raise ValueError(f"{path}: no frames to write")
-    if path.suffix == ".gif":
-        iio.imwrite(path, np.stack(frames), duration=1000 / fps, loop=0)
-    else:
-        try:
-            iio.imwrite(path, np.stack(frames), fps=fps, codec="libx264")
-        except Exception as err:  # imageio raises several types when no ffmpeg backend exists
-            raise RuntimeError(f"{path}: cannot write MP4 ({err}); install imageio-ffmpeg or set video.format: gif") from None
+    with atomic_file(path) as tmp:  # same suffix as path; the previous video stays whole if cut short
+        if path.suffix == ".gif":
+            iio.imwrite(tmp, np.stack(frames), duration=1000 / fps, loop=0)
+        else:
+            try:
+                iio.imwrite(tmp, np.stack(frames), fps=fps, codec="libx264")
+            except Exception as err:  # imageio raises several types when no ffmpeg backend exists
+                raise RuntimeError(f"{path}: cannot write MP4 ({err}); install imageio-ffmpeg or set video.format: gif") from None
     return path
 
 

@@ -1,9 +1,9 @@
-# PEARL pipeline parameters, paper-scale profile (switch with `pearl profile paper`).
-# (unknown keys and bad values are errors). This is the quick profile that finishes on a 2-core
-# laptop; `pearl profile paper` (= cp profiles/paper.yaml params.yaml) switches to the paper's scale.
+# PEARL paper-scale profile: ONLY the keys where the paper differs from profiles/quick.yaml.
+# `pearl profile paper` writes params.yaml = profiles/quick.yaml deep-merged with this file and
+# validates it (`pearl profile quick` switches back). Merge rule (pipeline/profiles.py): config
+# sections (pt, target.pebble, ...) merge key by key; scalars, lists and name-keyed maps (runs,
+# ipl_runs, target.pebble.budgets, labels.num_labels_by_target, ...) replace quick's value whole.
 profile: paper
-seed: 0
-device: auto            # auto = CUDA when present, else CPU
 
 # DVC matrix axes (flat lists of Meta-World v3 and Robomimic task names). The labels matrix crosses
 # every source with every target: the 8 cross-suite pairs (square-mh -> Meta-World, Meta-World ->
@@ -11,305 +11,68 @@ device: auto            # auto = CUDA when present, else CPU
 sources: [button-press, faucet-close, square-mh]
 targets: [window-open, door-close, drawer-open, sweep-into, can-mh, lift-mh]
 
-source:                 # source@<task>: the paper's M=4 trajectories of H=50 steps
-  num_trajectories: 4   # M
-  segment_length: 50    # H
-  expert_fraction: 0.5  # M/2 scripted expert, M/2 uniform random
-
-target:                 # target@<task>
+target:
   collector: pebble     # the paper's (App. C.2) | scripted (fast mixture)
-  episode_length: 500   # Meta-World episodes are 500 steps
-  segment_length: 50    # H of the candidate segments
   num_segments: 4000    # PEBBLE feedback buffers hold 2000-8000 pairs
   scripted:
-    # expert with probability p per step of a random action held random_hold steps; measured on
-    # window-open (8 episodes each): p=0 -> 100% success, 0.1 -> 88%, 0.2 -> 75%, random -> 0%
-    random_action_probs: [0.0, 0.1, 0.2, 0.3]
     episodes_per_level: 50
     random_episodes: 50
-    random_hold: 10
-    action_noise_std: 0.1
-  pebble:               # collector: pebble (issue 3): PEBBLE (BPref's Meta-World settings) on a scripted teacher
-    budget: {steps: 120000, max_feedback: 2000, reward_batch: 100}  # the paper's (App. C.2) per task:
+  pebble:
+    budget: {steps: 120000, max_feedback: 2000}  # the paper's (App. C.2) per task (reward_batch: quick's 100):
     budgets:            # labels spread over the run: sessions every num_interact steps from step 10k
       window-open: {steps: 120000, max_feedback: 2000, reward_batch: 100}
       door-close: {steps: 120000, max_feedback: 2000, reward_batch: 100}
       drawer-open: {steps: 400000, max_feedback: 4000, reward_batch: 60}
       sweep-into: {steps: 400000, max_feedback: 8000, reward_batch: 120}
-    seed_steps: 1000    # uniform-random steps before any update
-    unsup_steps: 9000   # SAC on the k-NN state-entropy reward, then the critic is reset
-    num_interact: 5000  # env steps between feedback sessions
-    sampling: disagreement  # disagreement (ensemble std over large_batch x reward_batch candidates) | uniform
-    large_batch: 10
-    query_window: 100   # queries come from the last 100 episodes (BPref's reward-model buffer)
-    ensemble_size: 3
-    reward_hidden_dim: 256
-    reward_hidden_depth: 3
-    reward_lr: 0.0003
-    reward_train_batch: 128
-    reward_epochs: 10   # passes over all feedback per session (stop early above 97% train accuracy)
-    reward_stop_accuracy: 0.97
-    reset_updates: 100  # SAC updates right after the critic reset
-    knn_k: 5
     eval_every: 10000   # learning curve: reports/pebble/<task>.tsv
-    eval_episodes: 10
-    checkpoint_every: 5000  # data/target/.<task>.pebble-ckpt/, removed once the store is written
     cpu_threads: 0      # torch's default (paper scale is meant for a GPU or a many-core machine)
 
-robomimic:              # Robomimic tasks (<lift|can|square>-<mh|ph> in sources/targets; issue 7). Paper pairs: square-mh -> can-mh, lift-mh (in sources/targets above)
-  collector: scripted_mh  # scripted_mh (generated MH-like demos, also written to data/robomimic/<task>.hdf5) | robomimic_hdf5 (real files)
-  horizons: {lift: 400, can: 500, square: 800}   # max steps per demo/episode (Square's worse operators need ~700)
+robomimic:              # paper pairs: square-mh -> can-mh, lift-mh (in sources/targets above)
   demos_per_operator: 50 # Robomimic MH: 50 per operator, 2 operators per level
-  levels: [better, okay, worse]
-  linger: 5             # steps a demo goes on after the first success
-  oracle: proficiency   # teacher: higher level wins, then dense progress | dense_progress | sparse
-  segment_length: 100   # H (paper: 100)
-  num_segments: 500
-  hdf5_paths: {}        # robomimic_hdf5: {square: .../square/mh/low_dim.hdf5, can: ..., lift: ...}
-  filter_key: null      # e.g. train: only demos of mask/<filter_key>
-  source_best: 2        # source@square-mh: best 2 demos by the teacher + 2 random trajectories (paper)
-  source_random: 2
 
-sac:                    # SAC of the pebble collector: BPref's Meta-World settings
-  hidden_dim: 256       # 3 x 256 actor and twin critics
-  hidden_depth: 3
-  actor_lr: 0.0003
-  critic_lr: 0.0003
-  alpha_lr: 0.0001
-  init_temperature: 0.1
-  learnable_temperature: true
-  batch_size: 512
-  discount: 0.99
-  tau: 0.005            # Polyak rate of the target critics
-  critic_target_update_every: 2
-  actor_update_every: 1
-  log_std_min: -5.0
-  log_std_max: 2.0
-
-cpa:                    # Cross-task Preference Alignment; also the pair sampling every label method shares
-  clusters: 2           # K-means over the target's candidate segments (paper: 2)
-  batch_size: 4         # N target segments per GW problem, N/clusters per cluster (paper: 4)
-  kmeans_restarts: 10
-  normalise: none       # raw (obs, action) Euclidean distances, as the paper's Algorithm 1; measured on the 8 Meta-World
-                        # pairs (scripted targets), seeds 0/1: none 64.5/59.2% mean CPA acc vs standard (per-channel
-                        # z-score) 52.1/54.7% (z-scoring inflates near-constant channels, so the experts stop being the
-                        # tight source pair and GW's orientation is a coin flip). With none, drawer-open/sweep-into reach
-                        # 74-85% but door-close comes out inverted (31-43%): its expert cluster is not the tighter one
-  cost: euclidean       # euclidean | cosine, between flattened (obs, action) segments
-  epsilon: 0.05         # entropic GW regularisation; C_s and C_t are divided by their max first
-  max_iter: 200         # outer GW iterations
-  tol: 1.0e-9           # outer stop (Frobenius change of the plan)
-  sinkhorn_max_iter: 2000
-  sinkhorn_tol: 1.0e-6  # log-domain Sinkhorn stop (relative marginal violation)
-  marginal_tol: 1.0e-3  # plans off their marginals by more (relative) are rejected and redrawn
-  threshold: 0.5        # binarise min-max normalised scores here
-  max_failure_fraction: 0.5
-
-labels:                 # labels@<source>-<target>-<method>
-  methods: [scripted, similarity, cpa, cpa_fused]   # DVC matrix axis (also: noisy, mixed, few_shot_oracle)
-  num_labels: 100       # labels per set
+labels:
   num_labels_by_target: {window-open: 100, door-close: 100, drawer-open: 500, sweep-into: 1000, can-mh: 500, lift-mh: 500}   # the paper's counts
-  scripted: {}          # the oracle: ground-truth segment returns, 1 = second preferred, ties 0.5
-  similarity: {}        # PT+Sim: label of the nearest source pair under cpa.cost (no OT)
-  cpa: {}               # the paper's CPA, solver knobs in `cpa`
-  cpa_fused:            # beyond the paper: fused GW with a cross-task cost on action-only features
-    alpha: 0.5          # weight of the GW term (1 - alpha: action-feature cost)
-    action_features: [magnitude, smoothness, autocorrelation, spread]
-  noisy:
-    flip_fraction: 0.1  # paper: 0.1, 0.2, 0.3
-  mixed:
-    oracle_labels: 10   # few-shot: this many scripted labels, the rest CPA (paper: 0..20 of 100)
-  few_shot_oracle:      # PT's few-shot baseline: only the mixed set's oracle pairs, scripted labels
-    oracle_labels: 10   # must equal mixed.oracle_labels (checked)
 
-iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
-  hidden: [256, 256]    # actor, critic, value
-  learning_rate: 3.0e-4 # Adam
-  actor_schedule: cosine  # IQL decays the actor's rate to 0 over `steps`
-  discount: 0.99
-  expectile: 0.7
-  temperature: 3.0      # beta (Robomimic: 0.5)
-  max_weight: 100.0     # exp-advantage weights clipped, as IQL
-  dropout: 0.0          # actor dropout (Robomimic: 0.1)
-  tau: 0.005            # target-critic Polyak rate
+iql:
   steps: 1000000        # gradient steps, as PT's train_offline.py
-  batch_size: 256
   eval_interval: 5000   # as PT's train_offline.py
-  normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
-  threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
-  robomimic: {temperature: 0.5, dropout: 0.1}  # per-suite override for Robomimic targets (paper Table 4)
 
-ipl:                    # ipl@<run>: Inverse Preference Learning, IQL variant (no reward model); all seeds batched
-  # defaults: the IPL repo's configs/metaworld/ipl_iql.yaml (github.com/jhejna/inverse-preference-learning)
+ipl:                    # the IPL repo's configs/metaworld/ipl_iql.yaml
   hidden: [256, 256, 256]  # IPL network_kwargs.hidden_layers
-  learning_rate: 3.0e-4 # Adam, all networks (IPL optim_kwargs.lr)
-  actor_schedule: constant  # IPL: schedule null
-  discount: 0.99
-  expectile: 0.75       # IPL expectile
-  temperature: 3.0      # 1 / beta, IPL beta 0.3333
-  max_weight: 100.0     # IPL clip_score
-  dropout: 0.0
-  tau: 0.005            # IPL tau (Polyak rate of the target critics)
-  chi2_coeff: 3.0       # IPL chi2_coeff: weight of mean(r^2), r = Q(s,a) - gamma V(s')
-  chi2_replay_weight: 0.5   # IPL: offline vs segment transitions in the chi^2 term
-  value_replay_weight: 0.5  # IPL: ... in the value's expectile loss
-  policy_replay_weight: 0.5 # IPL: ... in the actor's AWR loss
   steps: 200000         # IPL trainer_kwargs.total_steps
-  batch_size: 256       # offline transitions per step (IPL replay batch_size)
-  feedback_batch_size: 16   # label pairs per step (IPL feedback batch_size)
-  segment_subsample: 16     # random crop of each labelled segment (IPL subsample_size; segments of 25 there)
   eval_interval: 2500   # IPL eval_freq
-  threads: 1            # torch CPU threads (0 = all)
 
-eval:                   # evaluate@<run>: deterministic policy on seeded envs, success = flag at any step
-  episodes: 50          # final evaluation, per seed
-  curve_episodes: 10    # per seed at each learning-curve point
-  num_envs: 10          # environments stepped together (batched inference)
-  episode_length: 500
-  env_seed: 1000000     # episode k of every seed runs on env seed env_seed + k
-
-video:                  # reports/videos/<run>.gif of the final policy (needs libosmesa6 on CPU, libegl1 on GPU)
-  enabled: true
-  episodes: 2
-  seed_index: 0         # which seed of the run
-  frame_every: 4
-  size: 240
-  camera: corner
-  robomimic_camera: agentview  # robosuite camera for Robomimic tasks (Robomimic's own datasets use it too)
-  fps: 15
-  format: gif           # mp4 needs imageio-ffmpeg
-  backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa
-
-pt:                     # reward@<run>: Preference Transformer (paper Table 3), shared by RPT and PT+Semi
+pt:                     # paper Table 3
   embed_dim: 256
-  num_layers: 1
-  num_heads: 4
   pref_attn_dim: 256
-  dropout: 0.1
-  batch_size: 256
   epochs: 10000         # as the n_epochs of PT's README command
   lr: 1.0e-4
-  weight_decay: 1.0e-4
-  betas: [0.9, 0.99]
-  warmup_fraction: 0.1  # linear warm-up, then cosine decay to 0
-  holdout_fraction: 0.1 # 10% of the labels pick the best checkpoint (lowest held-out CE)
   eval_every: 10
   relabel_batch: 1024
   threads: 0            # torch CPU threads (0 = all)
 
-rpt:                    # Robust PT (Eq. 7-10), paper defaults
-  lambda: 0.1           # weight of the sampled-reward CE
-  alpha: 0.01           # weight of the entropy floor
-  eta: 100.0            # entropy margin, on the joint entropy of the segment (entropy_reduction: sum)
-  samples: 5            # K
-  entropy_reduction: sum  # sum: joint entropy of the H per-step Gaussians | mean: per-step entropy
-  aggregate: sum        # segment score: sum of per-step reward means (Bradley-Terry, Eq. 1) | mean
-  min_log_var: -10.0
-  max_log_var: 10.0
-
-pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled target pairs
-  tau: 0.99
-  lambda_semi: 1.0
-  unlabeled_batch: 256
-
-control:                # control@<target>: IQL on a constant reward, the no-preference baseline
+control:
   seeds: 5
 
-similarity:             # similarity: task similarity of every source x target pair (paper App. F.1, `pearl similarity`)
+similarity:
   max_transitions: 100000  # (s, a, s') transitions subsampled per task
-  holdout_fraction: 0.2 # source transitions kept out of the RBM: the JSD's reference error distribution
-  std_floor: 0.01       # per-channel std floor when standardising (constant channels, e.g. a fixed goal)
-  jsd_bins: 30          # shared histogram bins over log reconstruction errors
-  rbm:                  # Gaussian-Bernoulli RBM on the source's standardised (s, a, s') (Ammar et al. 2014), CD-k
-    hidden: 32
-    cd_k: 1
+  rbm:
     steps: 5000
-    batch_size: 64
-    lr: 1.0e-3          # Adam on the CD free-energy gap
-  vae:                  # per-task VAE on standardised (s, a); latent distance under the source's VAE
-    latent_dim: 8
-    hidden: 64
+  vae:
     steps: 5000
-    batch_size: 128
-    lr: 1.0e-3
-    beta: 1.0           # weight of the KL term
-  threads: 1            # torch CPU threads (0 = all)
 
-# Runs: the eight Meta-World and two Robomimic pairs of Table 1 (IPL runs in ipl_runs below).
-runs:
-  button-press-window-open-scripted-pt: {source: button-press, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  button-press-window-open-scripted-pt_semi: {source: button-press, target: window-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  button-press-window-open-similarity-pt: {source: button-press, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  button-press-window-open-cpa-pt: {source: button-press, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  button-press-window-open-cpa-rpt: {source: button-press, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  button-press-door-close-scripted-pt: {source: button-press, target: door-close, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  button-press-door-close-scripted-pt_semi: {source: button-press, target: door-close, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  button-press-door-close-similarity-pt: {source: button-press, target: door-close, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  button-press-door-close-cpa-pt: {source: button-press, target: door-close, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  button-press-door-close-cpa-rpt: {source: button-press, target: door-close, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  button-press-drawer-open-scripted-pt: {source: button-press, target: drawer-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  button-press-drawer-open-scripted-pt_semi: {source: button-press, target: drawer-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  button-press-drawer-open-similarity-pt: {source: button-press, target: drawer-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  button-press-drawer-open-cpa-pt: {source: button-press, target: drawer-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  button-press-drawer-open-cpa-rpt: {source: button-press, target: drawer-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  button-press-sweep-into-scripted-pt: {source: button-press, target: sweep-into, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  button-press-sweep-into-scripted-pt_semi: {source: button-press, target: sweep-into, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  button-press-sweep-into-similarity-pt: {source: button-press, target: sweep-into, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  button-press-sweep-into-cpa-pt: {source: button-press, target: sweep-into, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  button-press-sweep-into-cpa-rpt: {source: button-press, target: sweep-into, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  faucet-close-window-open-scripted-pt: {source: faucet-close, target: window-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  faucet-close-window-open-scripted-pt_semi: {source: faucet-close, target: window-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  faucet-close-window-open-similarity-pt: {source: faucet-close, target: window-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  faucet-close-window-open-cpa-pt: {source: faucet-close, target: window-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  faucet-close-window-open-cpa-rpt: {source: faucet-close, target: window-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  faucet-close-door-close-scripted-pt: {source: faucet-close, target: door-close, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  faucet-close-door-close-scripted-pt_semi: {source: faucet-close, target: door-close, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  faucet-close-door-close-similarity-pt: {source: faucet-close, target: door-close, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  faucet-close-door-close-cpa-pt: {source: faucet-close, target: door-close, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  faucet-close-door-close-cpa-rpt: {source: faucet-close, target: door-close, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  faucet-close-drawer-open-scripted-pt: {source: faucet-close, target: drawer-open, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  faucet-close-drawer-open-scripted-pt_semi: {source: faucet-close, target: drawer-open, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  faucet-close-drawer-open-similarity-pt: {source: faucet-close, target: drawer-open, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  faucet-close-drawer-open-cpa-pt: {source: faucet-close, target: drawer-open, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  faucet-close-drawer-open-cpa-rpt: {source: faucet-close, target: drawer-open, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  faucet-close-sweep-into-scripted-pt: {source: faucet-close, target: sweep-into, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  faucet-close-sweep-into-scripted-pt_semi: {source: faucet-close, target: sweep-into, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  faucet-close-sweep-into-similarity-pt: {source: faucet-close, target: sweep-into, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  faucet-close-sweep-into-cpa-pt: {source: faucet-close, target: sweep-into, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  faucet-close-sweep-into-cpa-rpt: {source: faucet-close, target: sweep-into, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  # Robomimic (issue 7): IQL with iql.robomimic (temperature 0.5, dropout 0.1), 500 labels, H=100.
-  # PT+Sim square-mh -> lift-mh is not a run: its label set is "not applicable" (observation dims
-  # 53 vs 49, the paper's footnote), so no reward model can train on it. Square and Can both have 53
-  # dims, so PT+Sim square-mh -> can-mh is defined and runs here (the paper's table shows "-" there).
-  square-mh-can-mh-scripted-pt: {source: square-mh, target: can-mh, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  square-mh-can-mh-scripted-pt_semi: {source: square-mh, target: can-mh, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  square-mh-can-mh-similarity-pt: {source: square-mh, target: can-mh, labels: similarity, reward: pt, policy: iql, seeds: 5}
-  square-mh-can-mh-cpa-pt: {source: square-mh, target: can-mh, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  square-mh-can-mh-cpa-rpt: {source: square-mh, target: can-mh, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-  square-mh-lift-mh-scripted-pt: {source: square-mh, target: lift-mh, labels: scripted, reward: pt, policy: iql, seeds: 5}
-  square-mh-lift-mh-scripted-pt_semi: {source: square-mh, target: lift-mh, labels: scripted, reward: pt_semi, policy: iql, seeds: 5}
-  square-mh-lift-mh-cpa-pt: {source: square-mh, target: lift-mh, labels: cpa, reward: pt, policy: iql, seeds: 5}
-  square-mh-lift-mh-cpa-rpt: {source: square-mh, target: lift-mh, labels: cpa, reward: rpt, policy: iql, seeds: 5}
-
-# IPL runs (ipl@<run>): IPL (scripted labels) and IPL+CPA for every pair of Table 1.
-ipl_runs:
-  button-press-window-open-scripted-ipl: {source: button-press, target: window-open, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  button-press-window-open-cpa-ipl: {source: button-press, target: window-open, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  button-press-door-close-scripted-ipl: {source: button-press, target: door-close, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  button-press-door-close-cpa-ipl: {source: button-press, target: door-close, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  button-press-drawer-open-scripted-ipl: {source: button-press, target: drawer-open, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  button-press-drawer-open-cpa-ipl: {source: button-press, target: drawer-open, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  button-press-sweep-into-scripted-ipl: {source: button-press, target: sweep-into, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  button-press-sweep-into-cpa-ipl: {source: button-press, target: sweep-into, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  faucet-close-window-open-scripted-ipl: {source: faucet-close, target: window-open, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  faucet-close-window-open-cpa-ipl: {source: faucet-close, target: window-open, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  faucet-close-door-close-scripted-ipl: {source: faucet-close, target: door-close, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  faucet-close-door-close-cpa-ipl: {source: faucet-close, target: door-close, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  faucet-close-drawer-open-scripted-ipl: {source: faucet-close, target: drawer-open, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  faucet-close-drawer-open-cpa-ipl: {source: faucet-close, target: drawer-open, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  faucet-close-sweep-into-scripted-ipl: {source: faucet-close, target: sweep-into, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  faucet-close-sweep-into-cpa-ipl: {source: faucet-close, target: sweep-into, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  square-mh-can-mh-scripted-ipl: {source: square-mh, target: can-mh, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  square-mh-can-mh-cpa-ipl: {source: square-mh, target: can-mh, labels: cpa, reward: none, policy: ipl, seeds: 5}
-  square-mh-lift-mh-scripted-ipl: {source: square-mh, target: lift-mh, labels: scripted, reward: none, policy: ipl, seeds: 5}
-  square-mh-lift-mh-cpa-ipl: {source: square-mh, target: lift-mh, labels: cpa, reward: none, policy: ipl, seeds: 5}
+# Table 1's columns on its pairs: sources x targets gives the eight Meta-World pairs and the two
+# Robomimic ones (square-mh -> can-mh, lift-mh); the cross-suite pairs are no cell. Robomimic cells
+# train IQL with iql.robomimic (temperature 0.5, dropout 0.1), 500 labels, H=100. PT+Sim
+# square-mh -> lift-mh is "not applicable" (observation dims 53 vs 49, the paper's footnote): its
+# stages write "n/a" records and the report shows the reason. Square and Can both have 53 dims, so
+# PT+Sim square-mh -> can-mh is defined and runs here (the paper's table shows "-" there).
+columns:
+  - {labels: scripted, reward: pt, policy: iql, seeds: 5}       # PT
+  - {labels: scripted, reward: pt_semi, policy: iql, seeds: 5}  # PT+Semi
+  - {labels: similarity, reward: pt, policy: iql, seeds: 5}     # PT+Sim
+  - {labels: cpa, reward: pt, policy: iql, seeds: 5}            # PT+CPA
+  - {labels: cpa, reward: rpt, policy: iql, seeds: 5}           # RPT+CPA
+ipl_columns:
+  - {labels: scripted, reward: none, policy: ipl, seeds: 5}     # IPL
+  - {labels: cpa, reward: none, policy: ipl, seeds: 5}          # IPL+CPA

@@ -15,6 +15,7 @@ from stages.similarity import similarity
 from stages.source import source
 from stages.study import study_app
 from stages.target import target
+from stages.validate import validate
 
 app = typer.Typer(
     help="PEARL pipeline stages (run through `dvc repro`; each reads params.yaml).",
@@ -22,6 +23,18 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+
+@app.callback()
+def _start() -> None:
+    # every command first removes what killed writers left in data/ and reports/, also leftovers of a
+    # stage that DVC later restored from its run cache without running it (pipeline.atomic)
+    from pipeline.atomic import sweep_leftovers
+
+    sweep_leftovers("data", "reports")
+
+
+app.command()(validate)
 app.command()(source)
 app.command()(target)
 app.command()(labels)

@@ -32,8 +32,20 @@ def config(params: Path) -> Config:
 
 def select_seeds(base_seed: int, seeds: str | None, num_seeds: int | None, default: list[int]) -> list[int]:
     """The seeds a stage trains: ``--num-seeds N`` (base_seed..base_seed+N-1), else ``--seeds``, else ``default``."""
-    from stages.policy import parse_seeds
-
     if num_seeds:
         return [base_seed + i for i in range(num_seeds)]
     return parse_seeds(seeds) if seeds else default
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0,1,2`` or a range ``0-4``; duplicates are an error (they would train twice the same)."""
+    try:
+        seeds: list[int] = []
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
+    except ValueError:
+        raise typer.BadParameter(f"--seeds {text!r}: expected comma-separated integers or a range like 0-4") from None
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise typer.BadParameter(f"--seeds {text!r}: need distinct non-negative seeds")
+    return seeds

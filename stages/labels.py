@@ -8,7 +8,8 @@ from typing import get_args
 
 import typer
 
-from pipeline.artifacts import read_store, write_store
+from pipeline.artifacts import read_store, target_fingerprint, write_store
+from pipeline.atomic import atomic_write_text
 from pipeline.config import LabelMethod
 from pipeline.envs.metaworld import check_task
 from pipeline.envs.robomimic import is_robomimic_task
@@ -44,7 +45,7 @@ def labels(
         reason = not_applicable(method, source, target, src.attrs, tgt.attrs)
         if reason is not None:  # a documented skip, so a DVC matrix over both suites still runs
             _write_not_applicable(out or Path(f"data/labels/{name}.zarr"), metrics or Path(f"reports/labels/{name}.json"),
-                                  method, source, target, reason, cfg)
+                                  method, source, target, reason, cfg, target_fingerprint(tgt))
             return
         try:
             label_set, clusters = build_labels(method, src, tgt, cfg)
@@ -53,16 +54,16 @@ def labels(
             raise typer.Exit(2) from None
         report = label_metrics(label_set, source, target, method)
         attrs = {"method": method, "source_task": source, "target_task": target, "clusters": clusters,
-                 "segment_length": int(tgt.attrs["segment_length"]), "metrics": report,
+                 "segment_length": int(tgt.attrs["segment_length"]), "target_fingerprint": target_fingerprint(tgt),
+                 "metrics": report,
                  "label_convention": "1 = second preferred, 0.5 = tie; first/second index segment_start",
                  "params": label_params(method, cfg)}
         path = write_store(out or Path(f"data/labels/{name}.zarr"), "labels", label_set.arrays(), attrs)
-        metrics = metrics or Path(f"reports/labels/{name}.json")
-        metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps(report, indent=2) + "\n")
+        metrics = atomic_write_text(metrics or Path(f"reports/labels/{name}.json"), json.dumps(report, indent=2) + "\n")
         accuracy = "n/a" if report["accuracy"] is None else f"{report['accuracy']:.3f}"
-        typer.echo(f"wrote {path}: {report['num_labels']} labels, accuracy {accuracy}, "
-                   f"solver failures {report['solver_failures']}")
+        typer.echo(f"wrote {path}: {report['num_labels']} labels, accuracy {accuracy}, solver failures "
+                   f"{report['solver_failures']}, GW plans not converged {report['solver_not_converged']} "
+                   f"of {report['solver_problems']}")
 
 
 def check_any_task(task: str) -> str:
@@ -85,7 +86,8 @@ def not_applicable(method: str, source: str, target: str, source_attrs: dict, ta
     return None
 
 
-def _write_not_applicable(out: Path, metrics: Path, method: str, source: str, target: str, reason: str, cfg) -> None:
+def _write_not_applicable(out: Path, metrics: Path, method: str, source: str, target: str, reason: str, cfg,
+                          fingerprint: str) -> None:
     """An empty label set marked ``applicable: false`` and its metrics, so the stage's outputs exist."""
     import numpy as np
 
@@ -96,10 +98,9 @@ def _write_not_applicable(out: Path, metrics: Path, method: str, source: str, ta
     report = {"pair": f"{source}->{target}", "method": method, "applicable": False, "reason": reason,
               "num_labels": 0, "accuracy": None}
     attrs = {"method": method, "source_task": source, "target_task": target, "applicable": False, "reason": reason,
-             "metrics": report, "params": label_params(method, cfg)}
+             "target_fingerprint": fingerprint, "metrics": report, "params": label_params(method, cfg)}
     path = write_store(out, "labels", empty, attrs)
-    metrics.parent.mkdir(parents=True, exist_ok=True)
-    metrics.write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_text(metrics, json.dumps(report, indent=2) + "\n")
     typer.echo(f"wrote {path}: not applicable ({reason})")
 
 

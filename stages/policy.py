@@ -2,27 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import typer
 
+from pipeline import not_applicable
 from stages.common import PARAMS_OPTION, config, friendly_errors, select_seeds
-
-
-def parse_seeds(text: str) -> list[int]:
-    """``0,1,2`` or a range ``0-4``; duplicates are an error (they would train twice the same)."""
-    try:
-        seeds: list[int] = []
-        for part in text.split(","):
-            lo, _, hi = part.strip().partition("-")
-            seeds += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
-    except ValueError:
-        raise typer.BadParameter(f"--seeds {text!r}: expected comma-separated integers or a range like 0-4") from None
-    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise typer.BadParameter(f"--seeds {text!r}: need distinct non-negative seeds")
-    return seeds
 
 
 def default_seeds(rewards: str, base_seed: int) -> list[int]:
@@ -47,12 +33,18 @@ def policy(
     with friendly_errors():
         import torch
 
-        from pipeline.artifacts import read_store
+        from pipeline.artifacts import check_env_dims, read_store
         from pipeline.config import resolve_device, to_params
         from pipeline.evaluate import evaluate_policies, make_pool, torch_policy, write_curve
-        from pipeline.rl.iql import BatchedIQL, checkpoint, offline_data, resolve_rewards, train_iql
+        from pipeline.atomic import write_timings
+        from pipeline.rl.iql import BatchedIQL, checkpoint, offline_data, resolve_rewards, save_policy, train_iql
 
         cfg = config(params)
+        if rewards not in ("ground-truth", "constant") and (reason := not_applicable.folder_reason(Path(rewards).parent)):
+            not_applicable.write_folder(out, out.name, reason)
+            write_curve([], [], curves or Path(f"reports/curves/{out.name}.tsv"))
+            typer.echo(f"wrote {out}: not applicable ({reason})")
+            return
         seed_list = select_seeds(cfg.seed, seeds, num_seeds, default_seeds(rewards, cfg.seed))
         if cfg.iql.threads:
             torch.set_num_threads(cfg.iql.threads)
@@ -63,6 +55,7 @@ def policy(
         model = BatchedIQL(cfg.iql.for_task(store.attrs["task"]), seed_list, store.attrs["obs_dim"], store.attrs["action_dim"], device)
         task, n = store.attrs["task"], len(seed_list)
         pool = make_pool(task, cfg.eval, n * cfg.eval.curve_episodes)
+        check_env_dims(store, pool.envs[0])
 
         def evaluate(m: BatchedIQL):
             return evaluate_policies(torch_policy(m.act, device), n, cfg.eval.curve_episodes, pool, cfg.eval.env_seed).success_rate
@@ -74,11 +67,10 @@ def policy(
 
         meta = {"task": task, "target": str(target), "obs_dim": store.attrs["obs_dim"], "action_dim": store.attrs["action_dim"], **reward_meta,
                 "params": {"seed": cfg.seed, "device": cfg.device, "iql": to_params(cfg.iql), "eval": to_params(cfg.eval)}}
-        out.mkdir(parents=True, exist_ok=True)
-        torch.save(checkpoint(model, meta), out / "policy.pt")
-        tsv, js = write_curve(curve, seed_list, curves or Path(f"reports/curves/{out.name}.tsv"))
-        summary = {"run": out.name, "seeds": seed_list, "steps": cfg.iql.steps, "train_seconds": elapsed, "device": device,
+        summary = {"run": out.name, "seeds": seed_list, "steps": cfg.iql.steps,  # no clock, no host: a DVC out
                    "final_curve_success": curve[-1]["success"] if curve else None, **meta}
-        (out / "train.json").write_text(json.dumps(summary, indent=2, default=str))
+        save_policy(out, checkpoint(model, meta), summary)
+        tsv, js = write_curve(curve, seed_list, curves or Path(f"reports/curves/{out.name}.tsv"))
+        write_timings(out.name, "policy", train_seconds=elapsed, device=device, seeds=n, steps=cfg.iql.steps)
         typer.echo(f"wrote {out / 'policy.pt'}, {tsv}, {js}: {n} seeds x {cfg.iql.steps} steps in {elapsed:.0f} s; "
                    f"last curve success {curve[-1]['success'] if curve else '-'}")

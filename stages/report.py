@@ -7,6 +7,7 @@ from pathlib import Path
 
 import typer
 
+from pipeline.atomic import atomic_write_text
 from pipeline.report import build_report
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
@@ -17,9 +18,10 @@ def report(
     out: Path = typer.Option(Path("reports/results.md"), help="Markdown report to write"),
     params: Path = PARAMS_OPTION,
 ) -> None:
-    """Write the results table, label accuracies, learning-curve plot and video links (params: runs)."""
+    """Write the results table, label accuracies, learning-curve plot and video links (params: columns,
+    ipl_columns, runs, ipl_runs, sources, targets, labels.methods, eval.episodes, profile)."""
     with friendly_errors():
         cfg = config(params)
         text = build_report(cfg, reports, json.loads(paper.read_text()))
-        out.write_text(text)
+        atomic_write_text(out, text)
         typer.echo(text)

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import typer
 
-from pipeline.artifacts import ArtifactError, read_store
-from pipeline.config import resolve_device, to_params
+from pipeline.artifacts import ArtifactError, check_labels_match_target, read_store
+from pipeline import not_applicable
+from pipeline.atomic import atomic_write_text
+from pipeline.config import heldout_pairs, resolve_device, to_params
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
 MODELS = ("pt", "rpt", "pt_semi")
@@ -32,9 +34,16 @@ def reward(
         from pipeline.reward import run_reward  # heavy: torch
 
         label_store, target_store = read_store(labels, "labels"), read_store(target, "target")
-        if label_store.attrs.get("applicable", True) is False:
-            raise ArtifactError(f"{labels}: this label set is not applicable ({label_store.attrs.get('reason')}); "
-                                "no reward model can train on it: remove the run from `runs` in params.yaml")
+        if (reason := not_applicable.label_set_reason(label_store)) is not None:  # a cell DVC's matrix cannot skip
+            not_applicable.write_folder(out, out.name, reason)
+            not_applicable.write_metrics(metrics or Path("reports/rewards") / f"{out.name}.json", out.name, reason)
+            typer.echo(f"wrote {out}: not applicable ({reason})")
+            return
+        check_labels_match_target(label_store, target_store)
+        pairs = len(label_store["label"])
+        if pairs - heldout_pairs(pairs, cfg.pt.holdout_fraction) < 1:
+            raise ArtifactError(f"{labels}: {pairs} labelled pairs leave none to train on after holding out "
+                                f"pt.holdout_fraction = {cfg.pt.holdout_fraction} of them (at least one)")
         provenance = {"seed": cfg.seed, "device": cfg.device, "pt": to_params(cfg.pt)}
         if model == "rpt":
             provenance["rpt"] = cfg.rpt.model_dump(mode="json", by_alias=True)
@@ -44,8 +53,7 @@ def reward(
         result = run_reward(label_store, target_store, model, cfg.pt, cfg.rpt, cfg.pt_semi,
                             [cfg.seed + i for i in range(seeds)], out, resolve_device(cfg.device), provenance, run)
         metrics = metrics or Path("reports/rewards") / f"{run}.json"
-        metrics.parent.mkdir(parents=True, exist_ok=True)
-        metrics.write_text(json.dumps(result, indent=2) + "\n")
+        atomic_write_text(metrics, json.dumps(result, indent=2) + "\n")
         typer.echo(
             f"wrote {out} and {metrics}: held-out acc {result['heldout_accuracy']:.3f}, oracle acc (all pairs) "
             f"{result['oracle_accuracy_all_pairs']:.3f}, return pearson {result['return_pearson']:.3f}"

@@ -24,16 +24,15 @@ def similarity(
 ) -> None:
     """Reconstruction error, JSD and VAE latent distance per pair; Pearson vs CPA accuracy
     (params: sources, targets, seed, similarity)."""
+    from pipeline.atomic import atomic_write_text
     from pipeline.config import to_params
 
     with friendly_errors():
         cfg = config(params)
         rows = similarity_rows(cfg, stores_dir, labels_dir)
         report = build_report(rows, {"seed": cfg.seed, "similarity": to_params(cfg.similarity)})
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(report, indent=2) + "\n")
-        markdown.parent.mkdir(parents=True, exist_ok=True)
-        markdown.write_text(render_markdown(report))
+        atomic_write_text(out, json.dumps(report, indent=2) + "\n")
+        atomic_write_text(markdown, render_markdown(report))
         typer.echo(f"wrote {out} and {markdown}: {len(rows)} pairs")
         for measure, value in report["pearson"].items():
             if not measure.endswith("_pairs"):

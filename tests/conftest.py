@@ -2,13 +2,29 @@
 
 from __future__ import annotations
 
+from functools import cache
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from pipeline.config import Config, parse_config
+from pipeline.config import Config, load_params, parse_config
+from pipeline.profiles import merge_params
 
 REPO = Path(__file__).resolve().parents[1]
+# the quick profile (the committed params.yaml, key for key); not params.yaml itself, which
+# `pearl profile paper` or `dvc exp run -S` may have changed in a working copy
+QUICK_PROFILE = REPO / "profiles" / "quick.yaml"
+# unit-test budgets on top of the quick profile; every other value is the quick profile's
+TINY = {
+    "source": {"num_trajectories": 4, "segment_length": 20},
+    "target": {
+        "episode_length": 60,
+        "segment_length": 20,
+        "num_segments": 30,
+        "scripted": {"random_action_probs": [0.0, 0.3], "episodes_per_level": 1, "random_episodes": 1},
+    },
+}
 
 
 @pytest.fixture
@@ -16,20 +32,21 @@ def repo_root() -> Path:
     return REPO
 
 
+@cache
+def _quick_params() -> dict[str, Any]:
+    return load_params(QUICK_PROFILE)
+
+
+def tiny_params(**overrides) -> dict[str, Any]:
+    """The quick profile with TINY and then ``overrides`` deep-merged in (the profiles' merge rule:
+    sections merge key by key, lists and name-keyed maps such as ``runs`` replace whole)."""
+    return merge_params(merge_params(_quick_params(), TINY), overrides)
+
+
 def tiny_config(**overrides) -> Config:
-    """A real config with budgets small enough for unit tests."""
-    data = {
-        "source": {"num_trajectories": 4, "segment_length": 20},
-        "target": {
-            "episode_length": 60,
-            "segment_length": 20,
-            "num_segments": 30,
-            "scripted": {"random_action_probs": [0.0, 0.3], "episodes_per_level": 1, "random_episodes": 1},
-        },
-    }
-    for key, value in overrides.items():
-        data[key] = {**data.get(key, {}), **value} if isinstance(value, dict) else value
-    return parse_config(data)
+    """A real config: the quick profile with budgets small enough for unit tests, plus ``overrides``,
+    e.g. ``tiny_config(iql={"steps": 3}).iql`` for one section."""
+    return parse_config(tiny_params(**overrides), origin="tiny config (profiles/quick.yaml + overrides)")
 
 
 @pytest.fixture
@@ -55,3 +72,37 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+# ------------------------------------------------------------------ off-screen rendering
+# Tests marked ``render`` draw frames through MuJoCo's off-screen GL backend. Without its system
+# library (a fresh machine without libosmesa6, where `make test` could not install it: no root, no
+# apt) they are skipped with the reason printed, never failed. PEARL_OSMESA_LIB names the library
+# looked up (default OSMesa); a test of this check points it at a library that does not exist.
+
+
+def render_library_missing() -> str | None:
+    """Why the render tests cannot run here, or None when MuJoCo's GL backend library is present."""
+    import ctypes.util
+    import os
+
+    import torch
+
+    backend = os.environ.get("MUJOCO_GL", "").strip().lower() or ("egl" if torch.cuda.is_available() else "osmesa")
+    if backend == "egl":
+        return None if ctypes.util.find_library("EGL") else "libEGL is missing (MUJOCO_GL=egl): install libegl1"
+    if ctypes.util.find_library(os.environ.get("PEARL_OSMESA_LIB", "OSMesa")):
+        return None
+    return ("libOSMesa is missing (off-screen rendering on CPU): install it with `apt-get install libosmesa6` "
+            "(`make test` does so when run as root)")
+
+
+def pytest_configure(config) -> None:
+    config.addinivalue_line("markers", "render: renders frames off-screen (needs libOSMesa on CPU, libEGL with MUJOCO_GL=egl)")
+
+
+def pytest_runtest_setup(item) -> None:
+    if item.get_closest_marker("render") is not None:
+        reason = render_library_missing()
+        if reason:
+            pytest.skip(reason)

@@ -123,8 +123,9 @@ WRITER = """
 import sys, numpy as np
 from pipeline.artifacts import write_store
 n = 3_000_000  # large enough that the write takes a while
-arrays = {"first": np.arange(n), "second": np.arange(n), "label": np.random.rand(n).astype(np.float32),
-          "raw_score": np.random.rand(n).astype(np.float32), "oracle_label": np.random.rand(n).astype(np.float32)}
+labels = (np.random.randint(0, 3, n) / 2).astype(np.float32)  # 0, 0.5 or 1
+arrays = {"first": np.arange(n), "second": np.arange(n), "label": labels,
+          "raw_score": np.random.rand(n).astype(np.float32), "oracle_label": labels}
 print("writing", flush=True)
 for _ in range(50):
     write_store(sys.argv[1], "labels", arrays, {"method": "x", "source_task": "a", "target_task": "b"})

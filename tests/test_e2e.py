@@ -22,8 +22,8 @@ def tiny_profile(path) -> None:
     p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32)
     p["eval"].update(episodes=2, curve_episodes=1, num_envs=2, episode_length=60)
     p["video"]["enabled"] = False
-    for run_ in p["runs"].values():
-        run_["seeds"] = 2
+    for column in p["columns"]:
+        column["seeds"] = 2
     p["control"]["seeds"] = 2
     path.write_text(yaml.safe_dump(p, sort_keys=False))
 
@@ -35,7 +35,9 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     cfg = load_config(repo / "params.yaml")
     run(["dvc", "repro"], repo)
 
-    for name in cfg.runs:
+    iql_cells = {name: c for name, c in cfg.cells().items() if c.policy == "iql"}
+    assert len(iql_cells) == len(cfg.columns) == 4
+    for name in iql_cells:
         assert (repo / f"data/rewards/{name}/rewards.zarr").is_dir()
         assert (repo / f"data/policies/{name}/policy.pt").is_file()
         metrics = json.loads((repo / f"reports/eval/{name}.json").read_text())
@@ -59,7 +61,98 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     p["rpt"]["lambda"] = 0.3
     (repo / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
     stale = set(json.loads(run(["dvc", "status", "--json"], repo)))
-    rpt_runs = {n for n, r in cfg.runs.items() if r.reward == "rpt"}
-    assert {f"reward@{n}" for n in rpt_runs} <= stale
-    assert not {s for s in stale if s.startswith("reward@") and s.split("@")[1] not in rpt_runs}
+    rewards = {name: cmd for name, cmd in stage_commands(repo).items() if name.startswith("reward@")}
+    rpt_stages = {name for name, cmd in rewards.items() if "--model rpt" in cmd}
+    assert rpt_stages and rpt_stages <= stale
+    assert not {s for s in stale if s in rewards and s not in rpt_stages}
     assert not {s for s in stale if s.startswith(("labels@", "source@", "target@", "control@"))}
+
+
+def stage_commands(repo) -> dict[str, str]:
+    """Stage name -> command, as DVC resolves dvc.yaml with the repo's params."""
+    from dvc.repo import Repo
+
+    with Repo(str(repo)) as dvc_repo:
+        return {stage.name: stage.cmd for stage in dvc_repo.index.stages}
+
+
+@pytest.mark.slow
+def test_changing_targets_on_the_command_line_trains_the_new_pairs_cells(repo_root, tmp_path, monkeypatch):
+    """`dvc exp run -S targets=[door-close]` validates and reproduces the columns on the new pair,
+    with no edit of `columns` or `runs` (issue 12: it used to fail naming the hand-written runs)."""
+    for var in ("GIT_AUTHOR_NAME", "GIT_COMMITTER_NAME"):
+        monkeypatch.setenv(var, "t")
+    for var in ("GIT_AUTHOR_EMAIL", "GIT_COMMITTER_EMAIL"):
+        monkeypatch.setenv(var, "t@t")
+    repo = copy_repo(repo_root, tmp_path / "repo")
+    tiny_profile(repo / "params.yaml")
+    p = yaml.safe_load((repo / "params.yaml").read_text())  # the cheapest DAG that still has every stage kind
+    p["labels"]["methods"] = ["scripted"]
+    p["columns"] = [{"labels": "scripted", "reward": "pt", "policy": "iql", "seeds": 1}]
+    p["control"]["seeds"] = 1
+    p["similarity"].update(max_transitions=200)
+    p["similarity"]["rbm"]["steps"] = p["similarity"]["vae"]["steps"] = 5
+    (repo / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
+    run(["git", "commit", "-qam", "tiny profile"], repo)
+
+    out = run(["dvc", "exp", "run", "-S", "targets=[door-close]"], repo)
+    for stage in ("target@door-close", "labels@faucet-close-door-close-scripted", "reward@faucet-close-door-close-column0",
+                  "policy@faucet-close-door-close-column0", "evaluate@faucet-close-door-close-column0", "control@door-close"):
+        assert f"Running stage '{stage}'" in out, stage
+    assert "window-open" not in out
+    metrics = json.loads((repo / "reports/eval/faucet-close-door-close-scripted-pt.json").read_text())
+    assert len(metrics["success"]) == 1
+    report = (repo / "reports/results.md").read_text()
+    assert "faucet-close->door-close" in report and "Missing" not in report
+    assert json.loads(run(["dvc", "status", "--json"], repo)) == {}
+
+
+def test_cells_without_an_applicable_label_set_carry_a_record_through_every_stage(tmp_path, monkeypatch):
+    """DVC's matrix has members for cross-suite pairs: their label set is "not applicable" (the labels
+    stage's verdict), and reward, policy, evaluate and ipl then write records, never fail."""
+    import numpy as np
+    from typer.testing import CliRunner
+
+    from pipeline.artifacts import write_store
+    from pipeline.collect.scripted import collect_scripted
+    from pipeline.config import parse_config
+    from pipeline.report import build_report
+    from stages.cli import app
+    from tests.conftest import tiny_config, tiny_params
+
+    monkeypatch.chdir(tmp_path)
+    arrays, attrs = collect_scripted("window-open", tiny_config().target, seed=0)
+    target = write_store(tmp_path / "target.zarr", "target", arrays, attrs)
+    reason = "similarity compares source and target segments directly, but obs_dim differs"
+    empty = {name: np.zeros(0, dtype) for name, dtype in (("first", np.int64), ("second", np.int64), ("label", np.float32),
+                                                           ("raw_score", np.float64), ("oracle_label", np.float32))}
+    labels = write_store(tmp_path / "labels.zarr", "labels", empty, {"method": "similarity", "source_task": "faucet-close",
+                                                                     "target_task": "window-open", "applicable": False, "reason": reason})
+    column = {"labels": "similarity", "reward": "pt", "policy": "iql", "seeds": 2}
+    params = tmp_path / "params.yaml"
+    params.write_text(yaml.safe_dump(tiny_params(columns=[column])))
+    run_name, reports = "faucet-close-window-open-similarity-pt", tmp_path / "reports"
+
+    def pearl(*args: str) -> None:
+        result = CliRunner().invoke(app, [*args, "--params", str(params)])
+        assert result.exit_code == 0 and "not applicable" in result.output, result.output
+
+    pearl("reward", "--labels", str(labels), "--target", str(target), "--model", "pt", "--seeds", "2",
+          "--out", f"data/rewards/{run_name}", "--metrics", f"reports/rewards/{run_name}.json")
+    pearl("policy", "--target", str(target), "--rewards", f"data/rewards/{run_name}/rewards.zarr",
+          "--out", f"data/policies/{run_name}", "--curves", f"reports/curves/{run_name}.tsv")
+    pearl("evaluate", "--policy", f"data/policies/{run_name}", "--out", f"reports/eval/{run_name}.json")
+    pearl("ipl", "--labels", str(labels), "--target", str(target), "--num-seeds", "1",
+          "--out", "data/policies/ipl-cell", "--curves", "reports/curves/ipl-cell.tsv")
+    for record in (reports / f"rewards/{run_name}.json", reports / f"eval/{run_name}.json",
+                   tmp_path / f"data/rewards/{run_name}/not_applicable.json", tmp_path / "data/policies/ipl-cell/not_applicable.json"):
+        assert json.loads(record.read_text()) == {"run": record.parent.name if record.name == "not_applicable.json" else run_name,
+                                                  "applicable": False, "reason": reason}
+    assert not (tmp_path / f"data/policies/{run_name}/policy.pt").exists()
+    assert (reports / f"curves/{run_name}.tsv").read_text() == "step\tsuccess_mean\n"
+
+    (reports / "labels").mkdir()
+    (reports / f"labels/faucet-close-window-open-similarity.json").write_text(json.dumps({"applicable": False, "reason": reason}))
+    (reports / "eval/control-window-open.json").write_text(json.dumps({"success": [0.5, 0.5]}))
+    text = build_report(parse_config(tiny_params(columns=[column])), reports, {"table1_main": {"rows": {}}})
+    assert f"n/a: {reason}" in text and "Missing" not in text

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from metaworld.policies import SawyerWindowOpenV3Policy
 
-from pipeline.config import EvalConfig, VideoConfig
+from pipeline.config import ConfigError
 from pipeline.envs.metaworld import MetaWorldEnv
 from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, write_curve
+from tests.conftest import tiny_config, tiny_params
 
 TASK = "window-open"
 # the window-open expert reads only the hand and window positions, which the goal-hidden
@@ -73,12 +74,13 @@ def test_curve_files(tmp_path):
     assert rows[0]["success_mean"] == 0.25 and rows[0]["actor_loss_mean"] == 1.5
 
 
+@pytest.mark.render
 def test_video_gif(tmp_path):
     from PIL import Image
 
     from pipeline.video import record_video
 
-    cfg = VideoConfig(episodes=1, frame_every=15, size=64, fps=5)
+    cfg = tiny_config(video={"episodes": 1, "frame_every": 15, "size": 64, "fps": 5}).video
     info = record_video(expert_batch_policy([0.0, 1.0]), 2, TASK, 0, 45, cfg.model_copy(update={"seed_index": 1}), tmp_path / "v.gif")
     with Image.open(tmp_path / "v.gif") as gif:
         assert gif.n_frames == info["frames"] == 3 and gif.size == (64, 64)
@@ -87,8 +89,8 @@ def test_video_gif(tmp_path):
 
 
 def test_eval_config_bounds():
-    with pytest.raises(ValueError):
-        EvalConfig(episode_length=501)
+    with pytest.raises(ConfigError, match="eval.episode_length = 501"):
+        tiny_config(eval={"episode_length": 501})
 
 
 def test_policy_and_evaluate_stages(tmp_path):
@@ -99,17 +101,15 @@ def test_policy_and_evaluate_stages(tmp_path):
     from pipeline.artifacts import write_store
     from pipeline.collect.scripted import collect_scripted
     from stages.cli import app
-    from tests.conftest import tiny_config
-
     cfg = tiny_config()
     arrays, attrs = collect_scripted(TASK, cfg.target, seed=0)
     target = write_store(tmp_path / "t.zarr", "target", arrays, attrs)
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({
-        "iql": {"hidden": [16], "steps": 6, "eval_interval": 3, "batch_size": 8},
-        "eval": {"episodes": 2, "curve_episodes": 1, "num_envs": 2, "episode_length": 20},
-        "video": {"enabled": False},
-    }))
+    params.write_text(yaml.safe_dump(tiny_params(
+        iql={"hidden": [16], "steps": 6, "eval_interval": 3, "batch_size": 8},
+        eval={"episodes": 2, "curve_episodes": 1, "num_envs": 2, "episode_length": 20},
+        video={"enabled": False},
+    )))
     run, curves, metrics = tmp_path / "policy" / "gt-run", tmp_path / "curve.tsv", tmp_path / "eval.json"
     runner = CliRunner()
     res = runner.invoke(app, ["policy", "--target", str(target), "--rewards", "ground-truth", "--seeds", "0,2",

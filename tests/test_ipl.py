@@ -9,20 +9,21 @@ import pytest
 import torch
 
 from pipeline.collect.scripted import collect_scripted
-from pipeline.config import IPLConfig, TargetConfig
+from pipeline.config import IPLConfig
 from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, torch_policy
 from pipeline.labels.teacher import pair_labels
 from pipeline.rl.iql import checkpoint, load_policy, offline_data
 from pipeline.rl.ipl import BatchedIPL, PreferencePairs, chi2_penalty, crop_segments, implicit_reward, preference_loss, train_ipl
+from tests.conftest import tiny_config, tiny_params
 
 TASK = "window-open"
 
 
 def scripted(episode_length: int, probs: tuple[float, ...], per_level: int, random: int, segment_length: int, num_segments: int):
-    cfg = TargetConfig.model_validate(
-        {"episode_length": episode_length, "segment_length": segment_length, "num_segments": num_segments,
-         "scripted": {"random_action_probs": probs, "episodes_per_level": per_level, "random_episodes": random}})
-    return collect_scripted(TASK, cfg, seed=0)[0]
+    cfg = tiny_config(target={
+        "episode_length": episode_length, "segment_length": segment_length, "num_segments": num_segments,
+        "scripted": {"random_action_probs": list(probs), "episodes_per_level": per_level, "random_episodes": random}})
+    return collect_scripted(TASK, cfg.target, seed=0)[0]
 
 
 def labelled_pairs(arrays: dict[str, np.ndarray], segment_length: int, num_pairs: int) -> PreferencePairs:
@@ -77,8 +78,8 @@ def tiny():
 
 
 def tiny_cfg(**overrides) -> IPLConfig:
-    settings = {"hidden": (32, 32), "batch_size": 16, "feedback_batch_size": 4, "segment_subsample": 6, "steps": 15}
-    return IPLConfig(**{**settings, **overrides})
+    settings = {"hidden": [32, 32], "batch_size": 16, "feedback_batch_size": 4, "segment_subsample": 6, "steps": 15}
+    return tiny_config(ipl={**settings, **overrides}).ipl
 
 
 def trained(arrays, pairs, seeds, cfg) -> BatchedIPL:
@@ -143,7 +144,7 @@ def test_ipl_beats_random_on_window_open():
     length = 100
     arrays = scripted(length, (0.0,), 4, 2, segment_length=20, num_segments=60)
     pairs = labelled_pairs(arrays, 20, 200)
-    cfg = IPLConfig(hidden=(64, 64), batch_size=128, steps=500, learning_rate=1e-3)
+    cfg = tiny_config(ipl={"hidden": [64, 64], "batch_size": 128, "steps": 500, "learning_rate": 1e-3}).ipl
     seeds = [0, 1]
     model = BatchedIPL(cfg, seeds, 39, 4)
     data = offline_data(arrays, np.zeros((2, len(arrays["actions"])), np.float32), "cpu")
@@ -162,9 +163,8 @@ def test_ipl_stage_then_evaluate_unchanged(tmp_path):
     import yaml
     from typer.testing import CliRunner
 
-    from pipeline.artifacts import write_store
+    from pipeline.artifacts import read_store, target_fingerprint, write_store
     from stages.cli import app
-    from tests.conftest import tiny_config
 
     cfg = tiny_config()
     arrays, attrs = collect_scripted(TASK, cfg.target, seed=0)
@@ -173,13 +173,13 @@ def test_ipl_stage_then_evaluate_unchanged(tmp_path):
     label = pairs.label.numpy()
     labels = write_store(tmp_path / "labels.zarr", "labels", {
         "first": pairs.first.numpy(), "second": pairs.second.numpy(), "label": label, "raw_score": label, "oracle_label": label},
-        {"method": "scripted", "source_task": "faucet-close", "target_task": TASK})
+        {"method": "scripted", "source_task": "faucet-close", "target_task": TASK,
+         "target_fingerprint": target_fingerprint(read_store(target, "target"))})
     params = tmp_path / "params.yaml"
-    params.write_text(yaml.safe_dump({
-        "target": cfg.target.model_dump(mode="json"),
-        "ipl": {"hidden": [16], "steps": 4, "eval_interval": 2, "batch_size": 8, "feedback_batch_size": 2},
-        "eval": {"episodes": 1, "curve_episodes": 1, "num_envs": 2, "episode_length": 10},
-        "video": {"enabled": False}}))
+    params.write_text(yaml.safe_dump(tiny_params(
+        ipl={"hidden": [16], "steps": 4, "eval_interval": 2, "batch_size": 8, "feedback_batch_size": 2},
+        eval={"episodes": 1, "curve_episodes": 1, "num_envs": 2, "episode_length": 10},
+        video={"enabled": False})))
     out, curves = tmp_path / "policies" / "ipl-run", tmp_path / "curves" / "ipl-run.tsv"
     runner = CliRunner()
     result = runner.invoke(app, ["ipl", "--labels", str(labels), "--target", str(target), "--out", str(out), "--curves", str(curves),

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from pipeline.collect.scripted import collect_scripted
-from pipeline.config import IQLConfig, TargetConfig
+from pipeline.config import IQLConfig
 from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, torch_policy
 from pipeline.rl.iql import (
     BatchedIQL,
@@ -20,16 +20,21 @@ from pipeline.rl.iql import (
     transition_index,
 )
 from pipeline.rl.nets import EnsembleMLP, seed_generators
+from tests.conftest import tiny_config
 
 TASK = "window-open"
 
 
 def dataset(episode_length: int, probs: tuple[float, ...], per_level: int, random: int) -> dict[str, np.ndarray]:
-    cfg = TargetConfig.model_validate(
-        {"episode_length": episode_length, "segment_length": 10, "num_segments": 10,
-         "scripted": {"random_action_probs": probs, "episodes_per_level": per_level, "random_episodes": random}}
-    )
-    return collect_scripted(TASK, cfg, seed=0)[0]
+    cfg = tiny_config(target={
+        "episode_length": episode_length, "segment_length": 10, "num_segments": 10,
+        "scripted": {"random_action_probs": list(probs), "episodes_per_level": per_level, "random_episodes": random}})
+    return collect_scripted(TASK, cfg.target, seed=0)[0]
+
+
+def iql(**overrides) -> IQLConfig:
+    """The quick profile's IQL settings with explicit overrides."""
+    return tiny_config(iql=overrides).iql
 
 
 @pytest.fixture(scope="module")
@@ -38,7 +43,7 @@ def tiny_data() -> dict[str, np.ndarray]:
 
 
 def trained(arrays, seeds, steps=25, **overrides) -> BatchedIQL:
-    cfg = IQLConfig(hidden=(32, 32), batch_size=16, steps=steps, **overrides)
+    cfg = iql(hidden=[32, 32], batch_size=16, steps=steps, **overrides)
     torch.manual_seed(12345)  # the global stream must not matter; set it to catch accidental use
     model = BatchedIQL(cfg, seeds, 39, 4)
     rewards, _ = resolve_rewards("ground-truth", arrays, seeds, cfg)
@@ -86,7 +91,7 @@ def test_transitions_skip_episode_ends(tiny_data):
 
 
 def test_reward_sources(tiny_data):
-    cfg = IQLConfig()
+    cfg = iql()
     gt, meta = resolve_rewards("ground-truth", tiny_data, [0, 1], cfg)
     returns = np.bincount(tiny_data["episode_id"], weights=gt[0])
     assert gt.shape == (2, len(tiny_data["actions"])) and meta["normalised"]
@@ -106,7 +111,7 @@ def test_checkpoint_round_trip(tiny_data):
 
 
 def test_seed_count_mismatch_is_an_error(tiny_data):
-    model = BatchedIQL(IQLConfig(hidden=(8,), steps=1), [0, 1], 39, 4)
+    model = BatchedIQL(iql(hidden=[8], steps=1), [0, 1], 39, 4)
     data = offline_data(tiny_data, np.zeros((3, len(tiny_data["actions"])), np.float32), "cpu")
     with pytest.raises(ValueError, match="3 seeds"):
         train_iql(model, data, 1, progress=False)
@@ -118,7 +123,7 @@ def test_iql_beats_random_on_window_open():
     reward than a uniform random one (and sometimes opens the window; random never does)."""
     length = 100
     arrays = dataset(length, (0.0,), 4, 2)
-    cfg = IQLConfig(hidden=(64, 64), batch_size=128, steps=500, learning_rate=1e-3)
+    cfg = iql(hidden=[64, 64], batch_size=128, steps=500, learning_rate=1e-3)
     seeds = [0, 1]
     rewards, _ = resolve_rewards("ground-truth", arrays, seeds, cfg)
     model = BatchedIQL(cfg, seeds, 39, 4)
@@ -138,8 +143,8 @@ def test_rewards_store_rows_follow_seeds(tiny_data, tmp_path):
     arrays = {"raw": raw, "normalised": raw * 3, "scale": np.array([3.0, 3.0], np.float32), "seeds": np.array([4, 7])}
     attrs = {"model": "pt", "target_task": TASK, "labels": "scripted", "segment_length": 10}
     path = write_store(tmp_path / "rewards.zarr", "rewards", arrays, attrs)
-    rewards, meta = resolve_rewards(str(path), tiny_data, [7, 4], IQLConfig())
+    rewards, meta = resolve_rewards(str(path), tiny_data, [7, 4], iql())
     np.testing.assert_array_equal(rewards[:, 0], [6.0, 3.0])
     assert meta["reward_model"] == "pt" and meta["reward_scale"] == [3.0, 3.0]
     with pytest.raises(ArtifactError, match=r"seeds \[5\]"):
-        resolve_rewards(str(path), tiny_data, [4, 5], IQLConfig())
+        resolve_rewards(str(path), tiny_data, [4, 5], iql())

@@ -12,6 +12,12 @@ from pipeline.labels.gw import GWSettings, _diagnose, entropic_gw_batch, pot_gw_
 from pipeline.labels.mix import mix_oracle
 from pipeline.labels.noisy import flip_labels
 from pipeline.labels.similarity import nearest_pair_labels
+from tests.conftest import tiny_config
+
+
+def gw_settings(**overrides) -> GWSettings:
+    """The quick profile's solver settings (params cpa) with explicit overrides."""
+    return GWSettings.from_config(tiny_config().cpa, **overrides)
 
 
 def source_prefs(returns: np.ndarray) -> np.ndarray:
@@ -52,7 +58,7 @@ def test_identity_plan_on_a_copy_of_the_source_reproduces_its_labels():
     rng = np.random.default_rng(1)
     points = rng.normal(size=(1, 4, 30))
     costs = costs_of(points)
-    result = entropic_gw_batch(costs, costs.copy(), GWSettings(epsilon=0.01))
+    result = entropic_gw_batch(costs, costs.copy(), gw_settings(epsilon=0.01))
     assert result.valid.all()
     np.testing.assert_array_equal(result.plans[0].argmax(axis=0), np.arange(4))  # identity-like
     prefs = source_prefs(np.array([3.0, 1.0, 2.0, 0.5]))
@@ -66,7 +72,7 @@ def test_permuting_target_segments_permutes_the_labels():
     rng = np.random.default_rng(2)
     src, tgt = rng.normal(size=(3, 4, 20)), rng.normal(size=(3, 4, 20))
     perm = np.array([2, 0, 3, 1])
-    settings = GWSettings(epsilon=0.05)
+    settings = gw_settings(epsilon=0.05)
     prefs = source_prefs(np.array([2.0, 1.5, 0.2, 0.1]))
     base = entropic_gw_batch(costs_of(src), costs_of(tgt), settings)
     moved = entropic_gw_batch(costs_of(src), costs_of(tgt[:, perm]), settings)
@@ -78,7 +84,7 @@ def test_permuting_target_segments_permutes_the_labels():
 def test_binarised_labels_of_both_orders_are_complementary():
     rng = np.random.default_rng(3)
     src, tgt = rng.normal(size=(20, 4, 20)), rng.normal(size=(20, 4, 20))
-    result = entropic_gw_batch(costs_of(src), costs_of(tgt), GWSettings(epsilon=0.01))
+    result = entropic_gw_batch(costs_of(src), costs_of(tgt), gw_settings(epsilon=0.01))
     scores = transfer_scores(result.plans, source_prefs(np.array([2.0, 1.5, 0.2, 0.1])))
     first, second = np.triu_indices(4, k=1)
     raw = np.concatenate([scores[:, first, second].ravel(), scores[:, second, first].ravel()])
@@ -93,7 +99,7 @@ def test_batched_solver_matches_one_pot_call_per_problem():
     rng = np.random.default_rng(4)
     src, tgt = rng.normal(size=(3, 4, 10)), rng.normal(size=(3, 4, 10))
     cross = scale_costs(pairwise_cost(src[..., :3], tgt[..., :3], "euclidean"))
-    settings = GWSettings(epsilon=0.02)
+    settings = gw_settings(epsilon=0.02)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for linear in (None, cross):
@@ -106,7 +112,7 @@ def test_batched_solver_matches_one_pot_call_per_problem():
 def test_small_epsilon_underflows_pot_but_not_the_log_domain_solver():
     rng = np.random.default_rng(5)
     src, tgt = rng.normal(size=(4, 4, 10)), rng.normal(size=(4, 4, 10))
-    settings = GWSettings(epsilon=5e-4)
+    settings = gw_settings(epsilon=5e-4)
     ours = entropic_gw_batch(costs_of(src), costs_of(tgt), settings)
     with warnings.catch_warnings(), np.errstate(all="ignore"):
         warnings.simplefilter("ignore")
@@ -189,5 +195,5 @@ def test_label_config_errors_name_the_key():
     with pytest.raises(ConfigError, match="labels.methods"):
         parse_config(params)
     params = load_params("params.yaml")
-    params["labels"]["num_labels_by_target"] = {"sweep-into": 1000}
+    params["targets"], params["labels"]["num_labels_by_target"] = ["window-open", "sweep-into"], {"sweep-into": 1000}
     assert parse_config(params).labels.count_for("sweep-into") == 1000

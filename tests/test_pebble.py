@@ -17,6 +17,7 @@ from pipeline.collect.pebble import PebbleRun, checkpoint_dir, collect_pebble, k
 from pipeline.collect.pebble_curve import CURVE_COLUMNS
 from pipeline.collect.pebble_reward import disagreement
 from pipeline.config import ConfigError, load_params, parse_config
+from pipeline.profiles import merge_params
 from pipeline.labels.teacher import pair_labels
 from stages.cli import app
 
@@ -32,14 +33,13 @@ def tiny_params(**pebble) -> dict:
     Uniform queries here: disagreement picks the pairs the ensemble finds hardest, which biases
     the held-out accuracy this test checks downwards (that path is tested separately below)."""
     params = load_params(Path(__file__).parents[1] / "params.yaml")
-    params["target"].update({"collector": "pebble", "episode_length": EPISODE, "segment_length": SEGMENT})
-    params["target"]["pebble"] = {
-        "budget": {"steps": STEPS, "max_feedback": EXPECTED_LABELS, "reward_batch": 20}, **SCHEDULE,
-        "sampling": "uniform", "reward_epochs": 50, "eval_every": 800, "eval_episodes": 2,
-        "checkpoint_every": 800, **pebble,
-    }
-    params["sac"] = {"batch_size": 64}  # networks stay 3 x 256 as in the paper
-    return params
+    return merge_params(params, {
+        "target": {"collector": "pebble", "episode_length": EPISODE, "segment_length": SEGMENT, "pebble": {
+            "budget": {"steps": STEPS, "max_feedback": EXPECTED_LABELS, "reward_batch": 20}, **SCHEDULE,
+            "sampling": "uniform", "reward_epochs": 50, "eval_every": 800, "eval_episodes": 2,
+            "checkpoint_every": 800, **pebble}},
+        "sac": {"batch_size": 64},  # networks stay 3 x 256 as in the paper
+    })
 
 
 @pytest.fixture(scope="module")

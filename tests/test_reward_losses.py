@@ -8,7 +8,9 @@ import pytest
 import torch
 
 from pipeline.reward.losses import preference_ce, pseudo_label_ce, rpt_loss, segment_entropy
-from pipeline.reward.transformer import Architecture, build_model
+from pipeline.reward.train import architecture
+from pipeline.reward.transformer import build_model
+from tests.conftest import tiny_config
 
 
 def _bce(logit: float, z: float) -> float:
@@ -51,9 +53,8 @@ def test_losses_keep_the_seed_axis():
 
 
 def _tiny_rpt(seed: int = 0):
-    arch = Architecture(obs_dim=3, action_dim=2, segment_length=6, head="rpt", embed_dim=16, num_heads=2,
-                        pref_attn_dim=8, dropout=0.0)
-    return build_model(arch, seed)
+    cfg = tiny_config(pt={"embed_dim": 16, "num_heads": 2, "pref_attn_dim": 8, "dropout": 0.0})
+    return build_model(architecture("rpt", cfg.pt, cfg.rpt, obs_dim=3, action_dim=2, segment_length=6), seed)
 
 
 def _segments(seed: int, count: int = 16):

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.config import PTConfig, RPTConfig, SemiConfig
 from pipeline.labels.teacher import pair_labels
 from pipeline.reward.relabel import normalise, predict_rewards, window_starts
-from pipeline.reward.train import PreferenceData, _Batches, held_out, segment_score, train_ensemble
+from pipeline.reward.train import PreferenceData, _Batches, architecture, held_out, segment_score, train_ensemble
 from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model, load_checkpoint, save_checkpoint
+from tests.conftest import tiny_config
 
 H = 8
 
@@ -32,20 +32,32 @@ def synthetic(num_segments: int, num_pairs: int, seed: int = 0) -> PreferenceDat
 TINY = dict(embed_dim=32, num_heads=2, pref_attn_dim=16, batch_size=128, warmup_fraction=0.05)
 
 
+def configs(pt: dict, rpt: dict | None = None, semi: dict | None = None):
+    """(pt, rpt, pt_semi) of the quick profile with TINY and explicit overrides."""
+    cfg = tiny_config(pt={**TINY, **pt}, rpt=rpt or {}, pt_semi=semi or {})
+    return cfg.pt, cfg.rpt, cfg.pt_semi
+
+
+def tiny_arch(head: str) -> Architecture:
+    """The quick profile's PT/RPT architecture, shrunk to 16-dim tokens, on 3-dim observations."""
+    pt, rpt, _ = configs({"embed_dim": 16, "pref_attn_dim": 8})
+    return architecture(head, pt, rpt, obs_dim=3, action_dim=2, segment_length=H)
+
+
 @pytest.mark.slow
 def test_pt_with_preference_attention_learns_a_known_reward():
     data = synthetic(300, 600)
-    pt = PTConfig(**{**TINY, "batch_size": 64}, epochs=8, lr=3e-3, dropout=0.0, holdout_fraction=0.25)
-    result = train_ensemble(data, "pt", pt, RPTConfig(), SemiConfig(), seeds=[0], progress=False)
+    pt, rpt, semi = configs({"batch_size": 64, "epochs": 8, "lr": 3e-3, "dropout": 0.0, "holdout_fraction": 0.25})
+    result = train_ensemble(data, "pt", pt, rpt, semi, seeds=[0], progress=False)
     assert result.ensemble.arch.head == "pt" and "pref_attn.weight" in result.ensemble.params  # layer is on
     batches = _Batches(data, [0], "cpu")
-    _, accuracy = held_out(result.ensemble, batches, torch.as_tensor(result.val_idx), RPTConfig())
+    _, accuracy = held_out(result.ensemble, batches, torch.as_tensor(result.val_idx), rpt)
     assert result.val_idx.shape[1] == 150 and accuracy.item() > 0.95
 
 
 def test_checkpoint_round_trip(tmp_path):
     for head in ("pt", "rpt"):
-        arch = Architecture(obs_dim=3, action_dim=2, segment_length=H, head=head, embed_dim=16, num_heads=2, pref_attn_dim=8)
+        arch = tiny_arch(head)
         model = build_model(arch, 3).eval()
         save_checkpoint(tmp_path / f"{head}.pt", model, {"seed": 3})
         loaded, extra = load_checkpoint(tmp_path / f"{head}.pt")
@@ -58,10 +70,10 @@ def test_checkpoint_round_trip(tmp_path):
 @pytest.mark.parametrize("kind", ["pt", "rpt", "pt_semi"])
 def test_batched_seeds_equal_single_seed_training(kind):
     data = synthetic(40, 60)
-    pt = PTConfig(**{**TINY, "batch_size": 16}, epochs=3, lr=1e-3, dropout=0.0, holdout_fraction=0.2)
-    semi = SemiConfig(tau=0.51, unlabeled_batch=8)
-    batched = train_ensemble(data, kind, pt, RPTConfig(eta=5.0), semi, seeds=[4, 5, 6], progress=False)
-    alone = train_ensemble(data, kind, pt, RPTConfig(eta=5.0), semi, seeds=[5], progress=False)
+    pt, rpt, semi = configs({"batch_size": 16, "epochs": 3, "lr": 1e-3, "dropout": 0.0, "holdout_fraction": 0.2},
+                            rpt={"eta": 5.0}, semi={"tau": 0.51, "unlabeled_batch": 8})
+    batched = train_ensemble(data, kind, pt, rpt, semi, seeds=[4, 5, 6], progress=False)
+    alone = train_ensemble(data, kind, pt, rpt, semi, seeds=[5], progress=False)
     together, single = batched.ensemble.state_dict(1), alone.ensemble.state_dict(0)
     # softmax is blind to a key bias and Bradley-Terry to a reward offset, so the true gradient of
     # these biases is 0 and Adam turns round-off into +-lr steps; they change no preference, so
@@ -76,7 +88,7 @@ def test_batched_seeds_equal_single_seed_training(kind):
         assert torch.allclose(together[name][keep], value[keep], atol=2e-5, rtol=1e-4), name
     obs, act = torch.as_tensor(data.seg_obs), torch.as_tensor(data.seg_act)
     with torch.no_grad():
-        score = [segment_score(m(obs, act), RPTConfig()) for m in (batched.ensemble.models()[1], alone.ensemble.models()[0])]
+        score = [segment_score(m(obs, act), rpt) for m in (batched.ensemble.models()[1], alone.ensemble.models()[0])]
     logits = [s[1:] - s[:-1] for s in score]
     assert torch.allclose(logits[0], logits[1], atol=1e-4)
     other = batched.ensemble.state_dict(0)
@@ -91,8 +103,7 @@ def test_relabel_uses_the_previous_window_of_the_same_episode():
     assert starts[3] == 0 and offsets[3] == 3  # early step: episode's first window
     assert starts[11] == 4 and offsets[11] == 7
     assert starts[12] == 12 and offsets[12] == 0  # next episode starts fresh
-    arch = Architecture(obs_dim=3, action_dim=2, segment_length=H, head="rpt", embed_dim=16, num_heads=2, pref_attn_dim=8)
-    models = [build_model(arch, s).eval() for s in (0, 1)]
+    models = [build_model(tiny_arch("rpt"), s).eval() for s in (0, 1)]
     obs, act = np.random.default_rng(0).normal(size=(2, 22, 3)).astype(np.float32)[0], np.ones((22, 2), np.float32)
     rewards = predict_rewards(SeedEnsemble(models), obs, act, episode, batch=3, progress=False)
     assert rewards.shape == (2, 22)
@@ -113,8 +124,7 @@ def test_an_episode_shorter_than_the_window_is_relabelled_from_its_own_steps():
     """A fast demo of 3 steps (H = 8): its rewards equal the model on those 3 steps alone, and the
     next episode's steps never leak into its window."""
     episode = np.repeat([0, 1], [3, 10])
-    arch = Architecture(obs_dim=3, action_dim=2, segment_length=H, head="pt", embed_dim=16, num_heads=2, pref_attn_dim=8)
-    model = build_model(arch, 0).eval()
+    model = build_model(tiny_arch("pt"), 0).eval()
     obs = np.random.default_rng(1).normal(size=(13, 3)).astype(np.float32)
     act = np.random.default_rng(2).normal(size=(13, 2)).astype(np.float32)
     rewards = predict_rewards(SeedEnsemble([model]), obs, act, episode, batch=4, progress=False)

@@ -10,12 +10,12 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from pipeline.artifacts import read_store, write_store
+from pipeline.artifacts import read_store, target_fingerprint, write_store
 from pipeline.collect.scripted import collect_scripted
 from pipeline.labels.teacher import pair_labels
 from pipeline.reward.transformer import load_checkpoint
 from stages.cli import app
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, tiny_params
 
 TINY_REWARD = {"pt": {"embed_dim": 16, "num_heads": 2, "pref_attn_dim": 8, "epochs": 3, "batch_size": 32,
                       "lr": 1.0e-3, "relabel_batch": 64, "threads": 1}, "rpt": {"eta": 10.0}}
@@ -38,9 +38,10 @@ def stores(tmp_path_factory) -> tuple[Path, Path, Path]:
     label[:4] = 1 - label[:4]  # a few wrong labels, as a transferred label set has
     labels = write_store(root / "labels.zarr", "labels", {
         "first": first, "second": second, "label": label, "raw_score": label, "oracle_label": oracle},
-        {"method": "scripted", "source_task": "faucet-close", "target_task": "window-open"})
+        {"method": "scripted", "source_task": "faucet-close", "target_task": "window-open",
+         "target_fingerprint": target_fingerprint(read_store(target, "target"))})
     params = root / "params.yaml"
-    params.write_text(yaml.safe_dump({**TINY_REWARD, "target": cfg.target.model_dump(mode="json")}))
+    params.write_text(yaml.safe_dump(tiny_params(**TINY_REWARD)))
     return target, labels, params
 
 
@@ -98,7 +99,8 @@ def test_rpt_params_rerun_only_rpt_members(repo_root):
         assert stages, "dvc.yaml has no reward@<run> members"
         for stage in stages:
             tracked = {key for dep in stage.deps if hasattr(dep, "params") for key in dep.params}
-            model = "rpt" if stage.name.endswith("-rpt") else "pt_semi" if stage.name.endswith("-pt_semi") else "pt"
+            run = next(o.def_path for o in stage.outs if o.def_path.startswith("data/rewards/"))  # <s>-<t>-<labels>-<model>
+            model = "rpt" if run.endswith("-rpt") else "pt_semi" if run.endswith("-pt_semi") else "pt"
             assert f"--model {model}" in stage.cmd
             assert {"seed", "pt"} <= tracked
             assert ("rpt" in tracked) == (model == "rpt") and ("pt_semi" in tracked) == (model == "pt_semi"), stage.name
@@ -106,11 +108,12 @@ def test_rpt_params_rerun_only_rpt_members(repo_root):
 
 def test_reward_params_validate_with_clear_errors(repo_root):
     from pipeline.config import ConfigError, load_config, parse_config
+    from pipeline.profiles import profile_params
 
-    quick, paper = load_config(repo_root / "params.yaml"), load_config(repo_root / "profiles/paper.yaml")
+    quick, paper = load_config(repo_root / "params.yaml"), parse_config(profile_params("paper", repo_root / "profiles"))
     assert paper.pt.embed_dim == 256 and paper.pt.lr == 1.0e-4 and quick.rpt.lambda_ == 0.1
     assert (quick.rpt.samples, quick.rpt.eta, quick.rpt.alpha) == (5, 100.0, 0.01)
     with pytest.raises(ConfigError, match=r"rpt.lambda = -1"):
-        parse_config({"rpt": {"lambda": -1}})
+        tiny_config(rpt={"lambda": -1})
     with pytest.raises(ConfigError, match=r"divisible by num_heads"):
-        parse_config({"pt": {"embed_dim": 30, "num_heads": 4}})
+        tiny_config(pt={"embed_dim": 30, "num_heads": 4})

@@ -11,14 +11,17 @@ from pipeline.artifacts import read_store, write_store
 from pipeline.collect.robomimic_hdf5 import (LEVEL_VALUES, RobomimicFileError, dense_from_states, demos_to_target,
                                              read_robomimic_hdf5, write_robomimic_hdf5)
 from pipeline.collect.robomimic_mh import ScriptedOperator, generate_demos, operator_styles, record_demo
-from pipeline.config import ConfigError, parse_config
+from pipeline.config import ConfigError
 from pipeline.envs.robomimic import OBS_KEYS, RobomimicEnv, obs_dim
+from tests.conftest import tiny_config
+
+LINGER = tiny_config().robomimic.linger  # the quick profile's
 
 
 @pytest.fixture(scope="module")
 def lift_demos():
     """One demo of each Lift operator at the better and worse levels (4 demos, ~1000 steps)."""
-    return generate_demos("lift-mh", demos_per_operator=1, horizon=300, seed=0, levels=("better", "worse"))
+    return generate_demos("lift-mh", demos_per_operator=1, horizon=300, seed=0, linger=LINGER, levels=("better", "worse"))
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +103,7 @@ def _tiny_file(path, drop=None, env_name="Lift"):
 def test_importer_reads_a_small_file_and_names_what_is_missing(tmp_path):
     demos, _ = read_robomimic_hdf5(_tiny_file(tmp_path / "ok.hdf5"), "lift-mh", filter_key="train")
     assert demos[0].obs.shape == (5, 49) and demos[0].level == "better"  # no level masks: PH
-    arrays = demos_to_target("lift-mh", demos, "sparse", segment_length=3, num_segments=4, seed=0)
+    arrays = demos_to_target("lift-mh", demos, "sparse", segment_length=3, num_segments=3, seed=0)  # all 3 windows
     assert arrays["rewards"].tolist() == [0, 0, 0, 0, 1] and arrays["success"][-1]
     with pytest.raises(RobomimicFileError, match="robot0_eef_pos"):
         read_robomimic_hdf5(_tiny_file(tmp_path / "a.hdf5", drop="robot0_eef_pos"), "lift-mh")
@@ -117,19 +120,21 @@ def test_importer_reads_a_small_file_and_names_what_is_missing(tmp_path):
 
 
 def test_config_accepts_robomimic_task_names():
-    cfg = parse_config({"sources": ["square-mh"], "targets": ["can-mh", "lift-mh"],
-                        "labels": {"num_labels_by_target": {"can-mh": 500}}})
+    cfg = tiny_config(sources=["square-mh"], targets=["can-mh", "lift-mh"], runs={},
+                      labels={"num_labels_by_target": {"can-mh": 500}})
     assert cfg.targets == ("can-mh", "lift-mh") and cfg.robomimic.segment_length == 100
     with pytest.raises(ConfigError, match="Robomimic task"):
-        parse_config({"targets": ["bottle-mh"]})
-    with pytest.raises(ConfigError, match="horizon"):
-        parse_config({"robomimic": {"horizons": {"lift": 50}}})
+        tiny_config(targets=["bottle-mh"])
+    with pytest.raises(ConfigError, match="every horizon must be >= segment_length=100"):
+        tiny_config(robomimic={"horizons": {"lift": 50, "can": 500, "square": 800}})
+    with pytest.raises(ConfigError, match=r"horizons must give lift, can and square, got \['lift'\]"):
+        tiny_config(robomimic={"horizons": {"lift": 400}})  # a name-keyed map: replaced whole, not merged
 
 
 def test_hdf5_collector_needs_a_path():
     from pipeline.collect.robomimic_hdf5 import collect_robomimic_hdf5
 
-    cfg = parse_config({"targets": ["can-mh"], "robomimic": {"collector": "robomimic_hdf5"}})
+    cfg = tiny_config(targets=["can-mh"], runs={}, robomimic={"collector": "robomimic_hdf5"})
     with pytest.raises(RobomimicFileError, match="robomimic.hdf5_paths.can"):
         collect_robomimic_hdf5("can-mh", cfg)
 
@@ -138,8 +143,8 @@ def test_hdf5_collector_needs_a_path():
 def test_square_operator_and_source(tmp_path):
     from pipeline.collect.robomimic_source import collect_robomimic_source
 
-    cfg = parse_config({"sources": ["square-mh"], "robomimic": {
-        "demos_per_operator": 1, "levels": ["better"], "source_best": 2, "source_random": 1}})
+    cfg = tiny_config(sources=["square-mh"], runs={}, robomimic={
+        "demos_per_operator": 1, "levels": ["better"], "source_best": 2, "source_random": 1})
     arrays, attrs = collect_robomimic_source("square-mh", cfg)
     store = read_store(write_store(tmp_path / "s.zarr", "source", arrays, attrs), "source")
     assert store["observations"].shape == (3, 100, 53) and store["is_expert"].tolist() == [True, True, False]
@@ -163,7 +168,7 @@ def test_square_grasp_closes_across_the_handle():
 
 def test_square_better_operators_insert_the_nut():
     """One demo of each better Square operator succeeds, within ~200 steps (~5 s)."""
-    demos, _ = generate_demos("square-mh", demos_per_operator=1, horizon=250, seed=0, levels=("better",))
+    demos, _ = generate_demos("square-mh", demos_per_operator=1, horizon=250, seed=0, linger=LINGER, levels=("better",))
     assert [bool(d.success.any()) for d in demos] == [True, True]
 
 
@@ -171,7 +176,7 @@ def test_can_better_operators_place_the_can_clear_of_the_dividers():
     """One demo of each better Can operator succeeds within ~150 steps (~5 s); the can stands in its
     bin quadrant (x > 0.1, y > 0.28), clear of the dividers on which it used to land (above the
     success height) when the drop point was at (0.13, 0.32)."""
-    demos, _ = generate_demos("can-mh", demos_per_operator=1, horizon=200, seed=0, levels=("better",))
+    demos, _ = generate_demos("can-mh", demos_per_operator=1, horizon=200, seed=0, linger=LINGER, levels=("better",))
     assert [bool(d.success.any()) for d in demos] == [True, True]
     for demo in demos:
         can = demo.obs["object"][-1][:3]

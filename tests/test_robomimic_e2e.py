@@ -13,10 +13,10 @@ import yaml
 from typer.testing import CliRunner
 
 from pipeline.artifacts import read_store
-from pipeline.config import IQLConfig, load_config
+from pipeline.config import load_config
 from pipeline.evaluate import EnvPool
 from stages.cli import app
-from tests.conftest import REPO
+from tests.conftest import REPO, tiny_config
 
 SOURCE, TARGET = "square-mh", "lift-mh"
 
@@ -32,7 +32,7 @@ def tiny_robomimic_params(repo_root: Path, path: Path) -> Path:
     p["iql"].update(hidden=[32, 32], steps=40, eval_interval=20, batch_size=32)
     p["eval"].update(episodes=2, curve_episodes=1, num_envs=1, episode_length=30)
     p["video"]["enabled"] = False
-    p["runs"] = {"square-mh-lift-mh-cpa-pt": {"source": SOURCE, "target": TARGET, "labels": "cpa", "reward": "pt", "seeds": 1}}
+    p["columns"] = [{"labels": "cpa", "reward": "pt", "policy": "iql", "seeds": 1}]  # the cell square-mh-lift-mh-cpa-pt
     path.write_text(yaml.safe_dump(p, sort_keys=False))
     load_config(path)  # the tiny profile itself must be valid
     return path
@@ -103,11 +103,11 @@ def test_cross_suite_pairs_are_not_applicable():
 
 
 def test_iql_override_applies_to_robomimic_targets_only():
-    cfg = IQLConfig()
+    cfg = tiny_config().iql  # the quick profile's: Meta-World values, Robomimic overrides 0.5 / 0.1
     assert cfg.for_task("window-open") is cfg and (cfg.temperature, cfg.dropout) == (3.0, 0.0)
     rm = cfg.for_task("can-mh")
     assert (rm.temperature, rm.dropout) == (0.5, 0.1) and rm.steps == cfg.steps
-    partial = IQLConfig.model_validate({"robomimic": {"dropout": 0.2}}).for_task("lift-mh")
+    partial = tiny_config(iql={"robomimic": {"temperature": None, "dropout": 0.2}}).iql.for_task("lift-mh")
     assert (partial.temperature, partial.dropout) == (3.0, 0.2)
 
 

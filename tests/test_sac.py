@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.config import SACConfig
 from pipeline.rl.sac import SAC, Actor, Batch
+from tests.conftest import tiny_config
 
 OBS_DIM, ACTION_DIM = 3, 2
-SMALL = SACConfig(hidden_dim=32, hidden_depth=2, batch_size=64)
+SMALL = tiny_config(sac={"hidden_dim": 32, "hidden_depth": 2, "batch_size": 64}).sac
 
 
 def _bandit_batch(agent: SAC, size: int, generator: torch.Generator) -> Batch:

@@ -37,7 +37,7 @@ def test_every_study_point_is_a_valid_experiment_with_only_the_study_runs(repo_r
     for point in study.points:
         cfg = overridden_config(repo_root, tmp_path, point_overrides(study, point, pairs, 2, base))
         expected = {cell.run_name(pair) for cell in point.cells for pair in pairs}
-        assert set(cfg.runs) == expected and not cfg.ipl_runs
+        assert set(cfg.runs) == expected and not cfg.ipl_runs and set(cfg.cells()) == expected  # no column cells
         assert set(cfg.labels.methods) == set(study.label_methods(point))
         assert cfg.iql.steps <= base.iql.steps and not cfg.video.enabled
         written = yaml.safe_load((tmp_path / "params.yaml").read_text())

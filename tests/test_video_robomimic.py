@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.config import VideoConfig
 from pipeline.envs.robomimic import RobomimicEnv
 from pipeline.video import record_video, rollout_frames
+from tests.conftest import tiny_config
 
 TASK = "lift-mh"
 
@@ -17,8 +17,9 @@ def zero_policy(obs: np.ndarray) -> np.ndarray:
     return np.zeros((*obs.shape[:2], 7), dtype=np.float32)
 
 
+@pytest.mark.render
 def test_lift_video_frames_and_gif(tmp_path):
-    cfg = VideoConfig(episodes=1, frame_every=5, size=64, fps=5)
+    cfg = tiny_config(video={"episodes": 1, "frame_every": 5, "size": 64, "fps": 5}).video
     frames, successes = rollout_frames(zero_policy, 0, 1, TASK, 0, 20, cfg)
     assert len(frames) == 4 and successes == [False], "a still arm cannot lift the cube"
     for frame in frames:
@@ -34,6 +35,7 @@ def test_lift_video_frames_and_gif(tmp_path):
     assert info["episode_success"] == [False]
 
 
+@pytest.mark.render
 def test_render_is_lazy_and_names_cameras():
     env = RobomimicEnv(TASK, seed=0, max_steps=5)
     try:
@@ -48,3 +50,21 @@ def test_render_is_lazy_and_names_cameras():
             env.render("no-such-camera", 32)
     finally:
         env.close()
+
+
+def test_render_tests_skip_with_the_reason_when_osmesa_is_missing(repo_root):
+    """A machine without libOSMesa (simulated: the check looks for a library that does not exist)
+    skips every render test, printing why and how to install it, and fails none."""
+    import os
+    import subprocess
+    import sys
+
+    render_tests = ["tests/test_evaluate.py::test_video_gif", "tests/test_video_robomimic.py::test_lift_video_frames_and_gif",
+                    "tests/test_video_robomimic.py::test_render_is_lazy_and_names_cameras"]
+    env = {**os.environ, "PEARL_OSMESA_LIB": "no-such-osmesa-library", "MUJOCO_GL": "osmesa"}
+    result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", *render_tests],
+                            cwd=repo_root, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "3 skipped" in result.stdout and "failed" not in result.stdout
+    assert "SKIPPED [3]" in result.stdout and "libOSMesa is missing" in result.stdout  # one reason, all three
+    assert "apt-get install libosmesa6" in result.stdout

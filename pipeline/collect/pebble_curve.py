@@ -7,6 +7,8 @@ import math
 from pathlib import Path
 from typing import Mapping, Sequence
 
+from pipeline.atomic import atomic_write_text
+
 CURVE_COLUMNS = ("step", "success_rate", "eval_return", "labels", "reward_accuracy")
 
 
@@ -21,10 +23,5 @@ def _cell(value: object) -> str:
 def write_learning_curve(path: Path | str, rows: Sequence[Mapping[str, object]]) -> Path:
     """One row per evaluation; ``reward_accuracy`` is the latest held-out accuracy (nan before
     the ensemble has been trained)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = ["\t".join(CURVE_COLUMNS)] + ["\t".join(_cell(row[c]) for c in CURVE_COLUMNS) for row in rows]
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(path)
-    return path
+    return atomic_write_text(path, "\n".join(lines) + "\n")

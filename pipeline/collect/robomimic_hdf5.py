@@ -27,12 +27,14 @@ same way for generated and real files; the sparse task reward is kept as ``env_r
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.artifacts import ArtifactError
+from pipeline.atomic import atomic_file
 from pipeline.envs.robomimic import ACTION_DIM, OBS_KEYS, TASKS, RobomimicEnv, base_task, obs_dim, robosuite_version
 
 LEVEL_VALUES = {"better": 3.0, "okay": 2.0, "worse": 1.0, "random": 0.0}
@@ -64,10 +66,8 @@ def write_robomimic_hdf5(path: Path | str, demos: list, env_args: str, task: str
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     masks: dict[str, list[str]] = {}
-    with h5py.File(tmp, "w") as f:
+    with atomic_file(path) as tmp, h5py.File(tmp, "w") as f:
         data = f.create_group("data")
         for i, demo in enumerate(demos):
             name = f"demo_{i}"
@@ -89,7 +89,6 @@ def write_robomimic_hdf5(path: Path | str, demos: list, env_args: str, task: str
         data.attrs["generator"] = f"pipeline.collect.robomimic_mh scripted operators ({task})"
         for key, names in masks.items():
             f.create_dataset(f"mask/{key}", data=np.array(names, dtype="S"))
-    tmp.replace(path)
     return path
 
 
@@ -101,6 +100,18 @@ def _require(node, key: str, path: Path, where: str):
         raise RobomimicFileError(f"{path}: missing {where}{key!r} (Robomimic layout: data/demo_<i>/obs/<key>, "
                                  "actions, rewards, dones, states; mask/<filter key>)")
     return node[key]
+
+
+@contextmanager
+def _hdf5_file(path: Path):
+    """The file open for reading; h5py's OSError (not HDF5, truncated, a damaged dataset) names it."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            yield f
+    except OSError as err:
+        raise RobomimicFileError(f"{path}: not a readable HDF5 file (truncated, damaged or another format): {err}") from None
 
 
 def _decode(names) -> list[str]:
@@ -125,12 +136,10 @@ def demo_levels(f, path: Path) -> dict[str, tuple[str, str]]:
 def read_robomimic_hdf5(path: Path | str, task: str, filter_key: str | None = None) -> tuple[list[FileDemo], dict]:
     """Every demo of ``path`` (only those of ``mask/<filter_key>`` when given), validated against
     ``task``'s low-dim layout; returns the demos and the file's env_args."""
-    import h5py
-
     path = Path(path)
     if not path.is_file():
         raise RobomimicFileError(f"{path}: Robomimic hdf5 file not found (set robomimic.hdf5_paths.{base_task(task)})")
-    with h5py.File(path, "r") as f:
+    with _hdf5_file(path) as f:
         data = _require(f, "data", path, "group ")
         env_args = json.loads(data.attrs["env_args"]) if "env_args" in data.attrs else {}
         if env_args and env_args.get("env_name") != TASKS[base_task(task)]:
@@ -165,6 +174,11 @@ def _read_demo(data, name: str, path: Path, task: str, levels: dict) -> FileDemo
     lengths = {"obs": len(obs), "actions": len(actions), "rewards": len(rewards), "dones": len(dones)}
     if len(set(lengths.values())) != 1:
         raise RobomimicFileError(f"{path}: data/{name} lengths disagree: {lengths}")
+    arrays = {**{f"obs/{key}": part for key, part in zip(OBS_KEYS, parts)}, "actions": actions, "rewards": rewards,
+              **({"states": states} if states is not None else {})}
+    bad = [key for key, values in arrays.items() if not np.isfinite(values).all()]
+    if bad:
+        raise RobomimicFileError(f"{path}: data/{name}/{bad[0]} contains NaN or inf")
     level, operator = levels.get(name, ("better", "better"))
     return FileDemo(name, obs, actions, rewards, dones, states, level, operator)
 
@@ -175,7 +189,8 @@ def _read_demo(data, name: str, path: Path, task: str, levels: dict) -> FileDemo
 def dense_from_states(task: str, demos: list[FileDemo], seed: int) -> list[tuple[float, np.ndarray]]:
     """Per demo: robosuite's shaped reward of the first state, and of every step's successor state
     (states[t+1]; the last step reuses the final state's since next states are not stored)."""
-    env = RobomimicEnv(task, seed=seed)
+    # states are set, never stepped: the horizon only has to cover the longest demo
+    env = RobomimicEnv(task, seed=seed, max_steps=max((len(d.actions) for d in demos), default=1))
     env.reset()
     size = len(env.sim_state())
     out = []
@@ -240,7 +255,7 @@ def demos_to_target(task: str, demos: list[FileDemo], oracle: str, segment_lengt
         "dense_rewards": np.concatenate(dense).astype(np.float32),
     }
     rng = np.random.default_rng(seed)
-    arrays["segment_start"] = sample_segments(episode_id, segment_length, num_segments, rng)
+    arrays["segment_start"] = sample_segments(episode_id, segment_length, num_segments, rng, "robomimic.num_segments")
     return arrays
 
 

@@ -517,8 +517,8 @@ def record_demo(env: RobomimicEnv, operator: ScriptedOperator, max_steps: int, l
     )
 
 
-def generate_demos(task: str, demos_per_operator: int, horizon: int, seed: int, linger: int = 5,
-                   levels: tuple[str, ...] = LEVELS) -> tuple[list[Demo], str]:
+def generate_demos(task: str, demos_per_operator: int, horizon: int, seed: int, linger: int,
+                   levels: tuple[str, ...]) -> tuple[list[Demo], str]:
     """``demos_per_operator`` demonstrations of every operator of ``levels`` (2 per level), and the
     env_args JSON. One env seeded by ``seed``; each operator draws from its own seeded generator."""
     env = RobomimicEnv(task, seed=seed, max_steps=horizon)
@@ -561,7 +561,8 @@ def collect_scripted_mh(task: str, cfg, hdf5_path: Path) -> tuple[dict[str, np.n
     write_robomimic_hdf5(hdf5_path, demos, env_args, task)
     arrays, attrs = hdf5_target(task, hdf5_path, cfg, collector="scripted_mh")
     steps = int(sum(len(d) for d in demos))
-    attrs.update(generation={"env_steps": steps, "seconds": round(seconds, 1),
-                             "steps_per_second": round(steps / max(seconds, 1e-9), 1)},
-                 operators=[asdict(s) for s in operator_styles(rm.levels)])
+    # throughput goes to the log, not the store: attributes must not depend on the machine or clock
+    tqdm.write(f"{task}: generated {len(demos)} demos, {steps} env steps in {seconds:.0f} s "
+               f"({steps / max(seconds, 1e-9):.0f} steps/s)")
+    attrs.update(generation={"env_steps": steps}, operators=[asdict(s) for s in operator_styles(rm.levels)])
     return arrays, attrs

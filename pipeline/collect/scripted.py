@@ -11,7 +11,7 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, random_policy, run_episode
-from pipeline.config import TargetConfig
+from pipeline.config import ConfigError, TargetConfig
 from pipeline.envs.metaworld import ENV_VERSION, MetaWorldEnv
 
 RANDOM_LEVEL = -1  # quality_level of uniform-random episodes
@@ -91,12 +91,15 @@ def episodes_to_arrays(episodes: list[Episode], levels: np.ndarray) -> dict[str,
     }
 
 
-def sample_segments(episode_id: np.ndarray, length: int, count: int, rng: np.random.Generator) -> np.ndarray:
-    """Uniformly drawn start indices of ``count`` segments of ``length`` steps inside one episode."""
+def sample_segments(episode_id: np.ndarray, length: int, count: int, rng: np.random.Generator,
+                    key: str = "target.num_segments") -> np.ndarray:
+    """Start indices of ``count`` distinct segments of ``length`` steps inside one episode, drawn
+    uniformly; ``key`` names the param that asked for ``count``."""
     starts = valid_segment_starts(episode_id, length)
-    if len(starts) == 0:
-        raise ValueError(f"no episode is at least segment_length={length} steps long")
-    return np.sort(rng.choice(starts, size=count, replace=count > len(starts)))
+    if count > len(starts):  # never repeat a window: a repeated segment is a pair of twins
+        raise ConfigError(f"{key} = {count} exceeds the {len(starts)} distinct {length}-step windows inside the "
+                          "dataset's episodes; lower it or collect more data")
+    return np.sort(rng.choice(starts, size=count, replace=False))
 
 
 def valid_segment_starts(episode_id: np.ndarray, length: int) -> np.ndarray:

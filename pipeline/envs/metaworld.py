@@ -92,7 +92,7 @@ class MetaWorldEnv:
         self._obs = obs.astype(np.float32)
         return Step(self._obs, float(reward), bool(info["success"]), truncated or self._t >= self.max_steps)
 
-    def render(self, camera: str = "corner", size: int = 240) -> np.ndarray:
+    def render(self, camera: str, size: int = 240) -> np.ndarray:
         self.env.render_mode = "rgb_array"
         self.env.camera_name = camera
         self.env.width = self.env.height = size

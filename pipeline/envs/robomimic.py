@@ -21,8 +21,9 @@ from functools import cache
 
 import numpy as np
 
-# robosuite warns at import about optional packages and a missing private macro file
-logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+# robosuite logs five warnings at import (optional packages, no private macro file), and its import
+# resets the level of its logger, so a filter (which it leaves alone) drops everything below ERROR
+logging.getLogger("robosuite_logs").addFilter(lambda record: record.levelno >= logging.ERROR)
 
 TASKS = {"lift": "Lift", "can": "PickPlaceCan", "square": "NutAssemblySquare"}
 DATASET_TYPES = ("mh", "ph")  # Robomimic's multi-human and proficient-human datasets
@@ -41,7 +42,6 @@ OBJECT_DIMS = {"lift": 10, "can": 14, "square": 14}
 ROBOT_DIMS = 7 * 4 + 3 + 4 + 2 + 2  # joint pos/cos/sin/vel, eef pos/quat, gripper qpos/qvel
 ACTION_DIM = 7
 CONTROL_FREQ = 20
-HORIZONS = {"lift": 400, "can": 500, "square": 800}  # as params robomimic.horizons: room for the slow operators
 
 
 class UnknownRobomimicTaskError(ValueError):
@@ -150,13 +150,14 @@ class RobomimicEnv:
     ``obs_dim``, ``action_dim``, ``close``), plus ``sim`` access for the scripted demonstrators.
     """
 
-    def __init__(self, task: str, seed: int, max_steps: int | None = None):
+    def __init__(self, task: str, seed: int, max_steps: int):
+        """``max_steps``: the episode horizon (params ``robomimic.horizons`` or ``eval.episode_length``)."""
         _quiet_robosuite()
         import robosuite
 
         self.task = check_robomimic_task(task)
         self.base = base_task(task)
-        self.max_steps = max_steps or HORIZONS[self.base]
+        self.max_steps = max_steps
         self.kwargs = env_kwargs(task, self.max_steps)
         self.env = robosuite.make(TASKS[self.base], seed=seed, **self.kwargs)
         self.obs_dim, self.action_dim = obs_dim(task), ACTION_DIM
@@ -203,7 +204,7 @@ class RobomimicEnv:
         return json.dumps({"env_name": TASKS[self.base], "type": 1, "env_version": robosuite_version(),
                            "env_kwargs": self.kwargs})
 
-    def render(self, camera: str = "agentview", size: int = 240) -> np.ndarray:
+    def render(self, camera: str, size: int) -> np.ndarray:
         """Upright RGB frame ``(size, size, 3)`` uint8 from one of the task's cameras. The renderer
         is made on the first call, so runs without video pay nothing."""
         if self._renderer is None:

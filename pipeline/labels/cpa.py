@@ -143,6 +143,14 @@ class PairSampler:
     def __post_init__(self) -> None:
         self.members = [np.flatnonzero(self.assignment == c) for c in range(self.assignment.max() + 1)]
 
+    def distinct_pairs(self) -> int:
+        """Unordered segment pairs a batch can hold: any two from different clusters, and two from one
+        cluster when a batch takes two or more per cluster."""
+        sizes = np.array([len(m) for m in self.members], dtype=np.int64)
+        across = (sizes.sum() ** 2 - (sizes**2).sum()) // 2
+        within = (sizes * (sizes - 1) // 2).sum() if self.batch_size // len(self.members) >= 2 else 0
+        return int(across + within)
+
     def draw(self, count: int) -> np.ndarray:
         per_cluster = self.batch_size // len(self.members)
         batches = np.empty((count, self.batch_size), dtype=np.int64)
@@ -150,6 +158,14 @@ class PairSampler:
             picked = np.concatenate([self.rng.choice(m, per_cluster, replace=False) for m in self.members])
             batches[b] = self.rng.permutation(picked)  # no cluster owns the 'first' slot
         return batches
+
+
+def check_label_count(problems: "CPAProblemSet", count: int, key: str) -> None:
+    """Batches are drawn independently, so more labels than distinct pairs would repeat pairs."""
+    available = problems.sampler.distinct_pairs()
+    if count > available:
+        raise LabelingError(f"{key} = {count} exceeds the {available} distinct pairs of the target's "
+                            f"{len(problems.target)} candidate segments; lower it or raise the number of segments")
 
 
 def batch_pairs(batch_size: int) -> tuple[np.ndarray, np.ndarray]:

@@ -26,14 +26,19 @@ import numpy as np
 
 @dataclass(frozen=True)
 class GWSettings:
-    """Solver knobs (see ``pipeline.config.CPAConfig`` for their documented ranges)."""
+    """Solver knobs: the values are params ``cpa`` (``pipeline.config.CPAConfig`` documents their ranges)."""
 
-    epsilon: float = 0.05
-    max_iter: int = 200
-    tol: float = 1e-9
-    sinkhorn_max_iter: int = 2000
-    sinkhorn_tol: float = 1e-6  # relative row-marginal violation
-    marginal_tol: float = 1e-3  # relative marginal violation above which a plan is rejected
+    epsilon: float
+    max_iter: int
+    tol: float
+    sinkhorn_max_iter: int
+    sinkhorn_tol: float  # relative row-marginal violation
+    marginal_tol: float  # relative marginal violation above which a plan is rejected
+
+    @classmethod
+    def from_config(cls, cpa, **overrides) -> "GWSettings":
+        """The solver fields of a ``CPAConfig``, with explicit ``overrides``."""
+        return cls(**{f: overrides.get(f, getattr(cpa, f)) for f in cls.__dataclass_fields__})
 
 
 @dataclass

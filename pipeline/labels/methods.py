@@ -6,7 +6,7 @@ import numpy as np
 
 from pipeline.artifacts import Store
 from pipeline.config import Config, to_params
-from pipeline.labels.cpa import CPAProblemSet, LabelSet, assemble, batches_needed, cpa_labels, prepare
+from pipeline.labels.cpa import CPAProblemSet, LabelSet, assemble, batches_needed, check_label_count, cpa_labels, prepare
 from pipeline.labels.mix import mix_oracle, oracle_pairs_only
 from pipeline.labels.noisy import flip_labels
 from pipeline.labels.similarity import similarity_labels
@@ -24,7 +24,10 @@ def build_labels(method: str, source: Store, target: Store, cfg: Config) -> tupl
     """The label set of ``method`` for the (source, target) stores, and the K-means cluster summary."""
     problems = prepare(source, target, cfg.cpa, cfg.seed)
     clusters = cluster_summary(problems.assignment, problems.target.returns)
-    return _label(method, problems, cfg, cfg.labels.count_for(str(target.attrs["task"]))), clusters
+    task = str(target.attrs["task"])
+    key = f"labels.num_labels_by_target.{task}" if task in cfg.labels.num_labels_by_target else "labels.num_labels"
+    check_label_count(problems, cfg.labels.count_for(task), key)
+    return _label(method, problems, cfg, cfg.labels.count_for(task)), clusters
 
 
 def _label(method: str, problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:

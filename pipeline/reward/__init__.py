@@ -11,6 +11,7 @@ import numpy as np
 from scipy import stats
 
 from pipeline.artifacts import Store, write_store
+from pipeline.atomic import atomic_dir, fault_point
 from pipeline.config import PTConfig, RPTConfig, SemiConfig
 from pipeline.reward.relabel import normalise, predict_rewards
 from pipeline.reward.train import PreferenceData, TrainResult, preference_data, segment_score, train_ensemble
@@ -88,20 +89,21 @@ def run_reward(labels: Store, target: Store, kind: str, pt: PTConfig, rpt: RPTCo
     result = train_ensemble(data, kind, pt, rpt, semi, seeds, device)
     scores, sums = segment_predictions(result.ensemble, data, rpt, pt.relabel_batch, device)
     metrics = {"run": run, "model": kind, **evaluate(result, data, scores, sums)}
-    out_dir.mkdir(parents=True, exist_ok=True)
-    for stale in out_dir.glob("seed*.pt"):  # a previous run with other seeds
-        stale.unlink()
-    for seed, model in zip(seeds, result.ensemble.models()):
-        save_checkpoint(out_dir / f"seed{seed}.pt", model, {"seed": seed, "model": kind, "run": run, "params": params})
-    raw = predict_rewards(result.ensemble, target["observations"], target["actions"], target["episode_id"],
-                          pt.relabel_batch, device)
-    normalised, scale = normalise(raw, target["episode_id"])
-    attrs = {
-        "run": run, "model": kind, "target_task": target.attrs["task"], "labels": str(labels.path),
-        "label_method": labels.attrs.get("method"), "source_task": labels.attrs.get("source_task"),
-        "segment_length": int(target.attrs["segment_length"]), "params": params,
-        "seeds": list(seeds), "history": result.history, "checkpoints": [f"seed{s}.pt" for s in seeds],
-    }
-    arrays = {"raw": raw, "normalised": normalised, "scale": scale, "seeds": np.asarray(seeds, dtype=np.int64)}
-    write_store(out_dir / "rewards.zarr", "rewards", arrays, attrs)
+    # the whole folder (checkpoints and rewards of this run only) is built beside out_dir and swapped
+    # in as one unit: a kill never leaves one run's checkpoints beside another run's rewards
+    with atomic_dir(out_dir) as building:
+        for seed, model in zip(seeds, result.ensemble.models()):
+            save_checkpoint(building / f"seed{seed}.pt", model, {"seed": seed, "model": kind, "run": run, "params": params})
+        fault_point("reward-checkpoints", out_dir)
+        raw = predict_rewards(result.ensemble, target["observations"], target["actions"], target["episode_id"],
+                              pt.relabel_batch, device)
+        normalised, scale = normalise(raw, target["episode_id"])
+        attrs = {
+            "run": run, "model": kind, "target_task": target.attrs["task"], "labels": str(labels.path),
+            "label_method": labels.attrs.get("method"), "source_task": labels.attrs.get("source_task"),
+            "segment_length": int(target.attrs["segment_length"]), "params": params,
+            "seeds": list(seeds), "history": result.history, "checkpoints": [f"seed{s}.pt" for s in seeds],
+        }
+        arrays = {"raw": raw, "normalised": normalised, "scale": scale, "seeds": np.asarray(seeds, dtype=np.int64)}
+        write_store(building / "rewards.zarr", "rewards", arrays, attrs)
     return metrics

@@ -38,8 +38,9 @@ def window_starts(episode_id: np.ndarray, length: int) -> tuple[np.ndarray, np.n
 
 @torch.no_grad()
 def predict_rewards(ens: SeedEnsemble, observations: np.ndarray, actions: np.ndarray, episode_id: np.ndarray,
-                    batch: int = 1024, device: str = "cpu", progress: bool = True) -> np.ndarray:
-    """Per-step rewards (S, N) of every transition, every seed at once, one window per unique start."""
+                    batch: int, device: str = "cpu", progress: bool = True) -> np.ndarray:
+    """Per-step rewards (S, N) of every transition, every seed at once, one window per unique start
+    (``batch`` windows per forward pass: params ``pt.relabel_batch``)."""
     length = ens.arch.segment_length
     starts, offsets, lasts = window_starts(episode_id, length)
     unique, first, inverse = np.unique(starts, return_index=True, return_inverse=True)

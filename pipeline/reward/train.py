@@ -2,10 +2,10 @@
 
 Each seed s has its own initialisation (``build_model(arch, s)``), its own 10% held-out split and
 minibatch order (``numpy.random.default_rng([s, stream])``), its own RPT noise (a torch generator
-seeded with s) and its own dropout masks (vmap ``randomness="different"``). The loss of the batch
-is the sum of the per-seed losses and AdamW is elementwise, so seeds never interact: seed s of a
-batched run equals seed s trained alone (to floating-point tolerance, with dropout off; dropout
-masks are drawn from the global generator and so depend on the set of seeds).
+seeded with s) and its own dropout masks (a torch generator per seed, stream ``DROPOUT_STREAM``,
+see :class:`SeedEnsemble`). The loss of the batch is the sum of the per-seed losses and AdamW is
+elementwise, so seeds never interact: seed s of a batched run equals seed s trained alone, dropout
+on or off, to floating-point tolerance (tests/test_reproducible.py, tests/test_reward_model.py).
 
 Learning rate: linear warm-up over ``warmup_fraction`` of the steps, then cosine decay to 0.
 The checkpoint kept per seed is the one with the lowest held-out preference CE.
@@ -28,7 +28,7 @@ from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model
 
 ModelKind = Literal["pt", "rpt", "pt_semi"]
 MODEL_KINDS: tuple[str, ...] = ("pt", "rpt", "pt_semi")
-SPLIT_STREAM, ORDER_STREAM, SEMI_STREAM = 0, 1, 2
+SPLIT_STREAM, ORDER_STREAM, SEMI_STREAM, DROPOUT_STREAM = 0, 1, 2, 3
 
 
 @dataclass
@@ -115,6 +115,11 @@ class TrainResult:
     history: list[dict] = field(default_factory=list)
 
 
+def _stream_seed(seed: int, stream: int) -> int:
+    """A torch seed for (seed, stream), derived as numpy's ``default_rng([seed, stream])`` is."""
+    return int(np.random.SeedSequence([seed, stream]).generate_state(1, np.uint64)[0])
+
+
 class _Batches:
     """Device copies of the data and per-seed generators."""
 
@@ -127,6 +132,7 @@ class _Batches:
         self.order_rngs = [np.random.default_rng([s, ORDER_STREAM]) for s in seeds]
         self.semi_rngs = [np.random.default_rng([s, SEMI_STREAM]) for s in seeds]
         self.noise_gens = [torch.Generator(device=device).manual_seed(s) for s in seeds]
+        self.dropout_gens = [torch.Generator(device=device).manual_seed(_stream_seed(s, DROPOUT_STREAM)) for s in seeds]
         self.device = device
 
     def segments(self, seg: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -153,7 +159,7 @@ def pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, kind: s
     seg = torch.cat([batches.first[pairs], batches.second[pairs]], dim=1)
     if kind == "pt_semi" and training:
         seg = torch.cat([seg, batches.unlabeled_pairs(semi.unlabeled_batch)], dim=1)
-    out = ens(*batches.segments(seg))
+    out = ens(*batches.segments(seg), dropout=batches.dropout_gens)  # masks only in training mode
     label = batches.label[pairs]
     if kind == "rpt":
         mean = out["reward"][:, : 2 * size].split(size, dim=1)
@@ -193,7 +199,6 @@ def train_ensemble(data: PreferenceData, kind: str, pt: PTConfig, rpt: RPTConfig
     """Train one model per seed, batched; return the ensemble holding each seed's best checkpoint."""
     if kind not in MODEL_KINDS:
         raise ValueError(f"unknown reward model {kind!r} (known: {list(MODEL_KINDS)})")
-    torch.manual_seed(seeds[0])  # dropout stream (global generator)
     arch = architecture(kind, pt, rpt, data.seg_obs.shape[-1], data.seg_act.shape[-1], data.seg_obs.shape[1])
     ens = SeedEnsemble([build_model(arch, s) for s in seeds], device)
     batches = _Batches(data, seeds, device)

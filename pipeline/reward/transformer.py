@@ -1,7 +1,8 @@
 """Preference Transformer (Kim et al. 2023) and the Robust PT head (PEARL, Section 4.2).
 
 One module is one seed's model; :class:`SeedEnsemble` stacks several of them and runs them as one
-batched model with ``torch.func.vmap`` (each seed with its own parameters, inputs and dropout).
+batched model with ``torch.func.vmap`` (each seed with its own parameters, inputs and dropout masks,
+the masks drawn from that seed's own generator, so they do not depend on the other seeds).
 
 Trunk (as in PT's ``TransRewardModel``): states and actions embedded separately, a learned
 within-segment timestep embedding added to both, tokens interleaved ``(a_1, s_1, a_2, s_2, ...)``,
@@ -33,19 +34,20 @@ Head = Literal["pt", "rpt"]
 
 @dataclass(frozen=True)
 class Architecture:
-    """Everything needed to rebuild a model from a checkpoint."""
+    """Everything needed to rebuild a model from a checkpoint. No defaults: the values come from the
+    params (``pt`` and ``rpt``, see :func:`pipeline.reward.train.architecture`) or a checkpoint."""
 
     obs_dim: int
     action_dim: int
     segment_length: int
-    head: Head = "pt"
-    embed_dim: int = 256
-    num_layers: int = 1
-    num_heads: int = 4
-    pref_attn_dim: int = 256
-    dropout: float = 0.1
-    min_log_var: float = -10.0
-    max_log_var: float = 10.0
+    head: Head
+    embed_dim: int
+    num_layers: int
+    num_heads: int
+    pref_attn_dim: int
+    dropout: float
+    min_log_var: float
+    max_log_var: float
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -65,7 +67,9 @@ class CausalBlock(nn.Module):
         self.attn_drop = nn.Dropout(dropout)
         self.resid_drop = nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, masks: tuple[torch.Tensor, ...] | None = None) -> torch.Tensor:
+        """``masks``: keep masks of (attention, attention output, MLP output), see :func:`dropout_shapes`."""
+        attn_mask, attn_out_mask, mlp_out_mask = masks or (None, None, None)
         batch, length, dim = x.shape
         q, k, v = self.qkv(self.ln1(x)).split(dim, dim=-1)
         shape = (batch, length, self.heads, dim // self.heads)
@@ -73,10 +77,26 @@ class CausalBlock(nn.Module):
         scores = q @ k.transpose(-1, -2) / math.sqrt(dim // self.heads)
         causal = torch.ones(length, length, dtype=torch.bool, device=x.device).tril()
         scores = scores.masked_fill(~causal, float("-inf"))
-        attn = self.attn_drop(scores.softmax(dim=-1))
+        attn = _dropout(self.attn_drop, scores.softmax(dim=-1), attn_mask)
         out = (attn @ v).transpose(1, 2).reshape(batch, length, dim)
-        x = x + self.resid_drop(self.proj(out))
-        return x + self.resid_drop(self.mlp(self.ln2(x)))
+        x = x + _dropout(self.resid_drop, self.proj(out), attn_out_mask)
+        return x + _dropout(self.resid_drop, self.mlp(self.ln2(x)), mlp_out_mask)
+
+
+def _dropout(module: nn.Dropout, x: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
+    """Inverted dropout with a given boolean keep mask, else the module's own (global-RNG) draw."""
+    if keep is None or not module.training or module.p == 0:
+        return module(x)
+    return x * (keep * (1.0 / (1.0 - module.p)))  # one full-size product each way, as F.dropout
+
+
+def dropout_shapes(arch: "Architecture", batch: int, length: int) -> list[tuple[int, ...]]:
+    """Shapes of the keep masks of one forward pass on ``batch`` segments of ``length`` steps, in the
+    order :meth:`RewardTransformer.trunk` uses them: embeddings, then per block (attention
+    probabilities, attention output, MLP output)."""
+    tokens, dim = 2 * length, arch.embed_dim
+    per_block = [(batch, arch.num_heads, tokens, tokens), (batch, tokens, dim), (batch, tokens, dim)]
+    return [(batch, tokens, dim)] + per_block * arch.num_layers
 
 
 class RewardTransformer(nn.Module):
@@ -106,18 +126,18 @@ class RewardTransformer(nn.Module):
             self.mean_head = nn.Sequential(nn.Linear(half, half), nn.ReLU(), nn.Linear(half, 1))
             self.var_head = nn.Sequential(nn.Linear(half, half), nn.ReLU(), nn.Linear(half, 1))
 
-    def trunk(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Hidden state at every state token, (B, H, D)."""
+    def trunk(self, obs: torch.Tensor, act: torch.Tensor, masks: list[torch.Tensor] | None = None) -> torch.Tensor:
+        """Hidden state at every state token, (B, H, D); ``masks`` as :func:`dropout_shapes` lists them."""
         batch, length, _ = obs.shape
         time = self.embed_timestep(torch.arange(length, device=obs.device))
         tokens = torch.stack([self.embed_action(act) + time, self.embed_state(obs) + time], dim=2)
-        x = self.embed_drop(self.embed_ln(tokens.reshape(batch, 2 * length, -1)))
-        for block in self.blocks:
-            x = block(x)
+        x = _dropout(self.embed_drop, self.embed_ln(tokens.reshape(batch, 2 * length, -1)), masks[0] if masks else None)
+        for i, block in enumerate(self.blocks):
+            x = block(x, tuple(masks[1 + 3 * i : 4 + 3 * i]) if masks else None)
         return self.final_ln(x).reshape(batch, length, 2, -1)[:, :, 1]
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> dict[str, torch.Tensor]:
-        hidden = self.trunk(obs, act)
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, masks: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
+        hidden = self.trunk(obs, act, masks)
         if self.arch.head == "pt":
             return self._preference_attention(hidden)
         return self._gaussian(hidden)
@@ -154,8 +174,9 @@ class SeedEnsemble:
     """S models with stacked parameters, evaluated in one batched (vmapped) call.
 
     Parameters are plain leaf tensors with a leading seed axis, so an elementwise optimiser
-    (AdamW) updates every seed independently. Dropout masks differ per seed
-    (``randomness="different"``).
+    (AdamW) updates every seed independently. In training, seed s's dropout masks are drawn from
+    ``dropout[s]``, its own generator, before the batched call, so seed s draws the same masks in
+    any batch of seeds (without generators: vmap's ``randomness="different"`` on the global RNG).
     """
 
     def __init__(self, models: list[RewardTransformer], device: str = "cpu") -> None:
@@ -172,13 +193,29 @@ class SeedEnsemble:
         self._base.train(mode)
         return self
 
-    def _call(self, params, buffers, obs, act):
-        return functional_call(self._base, (params, buffers), (obs, act))
+    def _call(self, params, buffers, obs, act, masks):
+        return functional_call(self._base, (params, buffers), (obs, act, masks))
 
-    def __call__(self, obs: torch.Tensor, act: torch.Tensor, shared_inputs: bool = False) -> dict[str, torch.Tensor]:
-        """Inputs (S, B, H, d) per seed, or (B, H, d) for every seed with ``shared_inputs``."""
-        in_dims = (0, 0, None, None) if shared_inputs else (0, 0, 0, 0)
-        return vmap(self._call, in_dims=in_dims, randomness="different")(self.params, self.buffers, obs, act)
+    def __call__(self, obs: torch.Tensor, act: torch.Tensor, shared_inputs: bool = False,
+                 dropout: list[torch.Generator] | None = None) -> dict[str, torch.Tensor]:
+        """Inputs (S, B, H, d) per seed, or (B, H, d) for every seed with ``shared_inputs``;
+        ``dropout``: one generator per seed for the training-mode dropout masks."""
+        masks = self._dropout_masks(dropout, obs.shape[-3], obs.shape[-2], obs.device)
+        data_dim = None if shared_inputs else 0
+        in_dims = (0, 0, data_dim, data_dim, None if masks is None else 0)
+        return vmap(self._call, in_dims=in_dims, randomness="different")(self.params, self.buffers, obs, act, masks)
+
+    def _dropout_masks(self, generators: list[torch.Generator] | None, batch: int, length: int,
+                       device: torch.device) -> list[torch.Tensor] | None:
+        """Per mask site, the stacked (S, ...) boolean keep masks, seed s's drawn from ``generators[s]``."""
+        if generators is None or not self._base.training or self.arch.dropout == 0:
+            return None
+        if len(generators) != self.size:
+            raise ValueError(f"{len(generators)} dropout generators for {self.size} seeds")
+        keep = 1.0 - self.arch.dropout
+        shapes = dropout_shapes(self.arch, batch, length)
+        per_seed = [[torch.rand(shape, generator=g, device=device) < keep for shape in shapes] for g in generators]
+        return [torch.stack(site) for site in zip(*per_seed)]
 
     def state_dict(self, index: int) -> dict[str, torch.Tensor]:
         """Seed ``index``'s weights as an ordinary state dict of :class:`RewardTransformer`."""
@@ -195,7 +232,9 @@ class SeedEnsemble:
 
 
 def save_checkpoint(path, model: RewardTransformer, extra: dict | None = None) -> None:
-    torch.save({"arch": model.arch.to_dict(), "state_dict": model.state_dict(), "extra": extra or {}}, path)
+    from pipeline.atomic import atomic_torch_save  # never a truncated file
+
+    atomic_torch_save({"arch": model.arch.to_dict(), "state_dict": model.state_dict(), "extra": extra or {}}, path)
 
 
 def load_checkpoint(path) -> tuple[RewardTransformer, dict]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -215,6 +216,37 @@ def load_policy(ckpt: dict, device: str = "cpu") -> BatchedIQL:
     model = BatchedIQL(cfg, ckpt["seeds"], ckpt["meta"]["obs_dim"], ckpt["meta"]["action_dim"], device)
     model.load_state_dict(ckpt["state"])
     return model.eval()
+
+
+POLICY_FILE, SUMMARY_FILE = "policy.pt", "train.json"
+
+
+def save_policy(out: Path | str, ckpt: dict, summary: dict) -> Path:
+    """``<out>/policy.pt`` and ``<out>/train.json`` built beside ``out`` and swapped in as one folder:
+    a kill never leaves a truncated policy, nor a policy of one run beside another run's summary."""
+    import json
+
+    from pipeline.atomic import atomic_dir, atomic_torch_save, atomic_write_text
+
+    out = Path(out)
+    with atomic_dir(out) as building:
+        atomic_torch_save(ckpt, building / POLICY_FILE)
+        atomic_write_text(building / SUMMARY_FILE, json.dumps(summary, indent=2, default=str) + "\n")
+    return out / POLICY_FILE
+
+
+def read_policy(policy_dir: Path | str, device: str = "cpu") -> tuple[BatchedIQL, dict]:
+    """The policy of a folder written by :func:`save_policy` and its metadata; a missing, truncated
+    or foreign checkpoint is one ArtifactError naming the file."""
+    from pipeline.artifacts import ArtifactError, read_checkpoint
+
+    path = Path(policy_dir) / POLICY_FILE
+    ckpt = read_checkpoint(path, device, keys=("state", "cfg", "seeds", "meta"))
+    try:
+        return load_policy(ckpt, device), ckpt["meta"]
+    except (KeyError, RuntimeError, ValueError) as err:  # shapes or config that this code cannot rebuild
+        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
+        raise ArtifactError(f"{path}: cannot rebuild the policy ({reason})") from None
 
 
 def _tuples(value):
