@@ -78,6 +78,7 @@ stages:
       - pipeline/collect/pebble.py
       - pipeline/collect/pebble_reward.py
       - pipeline/collect/pebble_curve.py
+      - pipeline/collect/curriculum.py
       - pipeline/collect/robomimic_mh.py      # Robomimic targets (issue 7)
       - pipeline/collect/robomimic_hdf5.py
       - pipeline/rl/__init__.py

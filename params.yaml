@@ -28,6 +28,15 @@ target:                 # target@<task>
     random_episodes: 5
     random_hold: 10
     action_noise_std: 0.1
+  curriculum:           # collector: curriculum: a cheap stand-in for a PEBBLE run's buffers (issue 13)
+    random_episodes: 4  # uniform-random episodes first (PEBBLE's seed steps)
+    episodes: 60        # the expert with competence rising linearly start -> final (1 - random-action prob.)
+    start_competence: 0.0
+    final_competence: 1.0
+    random_hold: 10
+    action_noise_std: 0.1
+    query_every: 5      # a feedback session every 5 episodes (PEBBLE: every 10 at 120k steps)
+    query_window: 25    # draws from the last 25 episodes (PEBBLE: 100 of 240)
   pebble:               # collector: pebble (issue 3): PEBBLE (BPref's Meta-World settings) on a scripted teacher
     budget: {steps: 30000, max_feedback: 500, reward_batch: 100}   # laptop-sized; paper: 120k-400k steps
     budgets: {}         # per-task overrides of budget, e.g. {door-close: {steps: ..., max_feedback: ..., reward_batch: ...}}
@@ -116,6 +125,26 @@ labels:                 # labels@<source>-<target>-<method>
     oracle_labels: 10   # few-shot: this many scripted labels, the rest CPA (paper: 0..20 of 100)
   few_shot_oracle:      # PT's few-shot baseline: only the mixed set's oracle pairs, scripted labels
     oracle_labels: 10   # must equal mixed.oracle_labels (checked)
+  random_prior:         # no source: segments further from uniform-random target rollouts are better
+    anchor_episodes: 4  # uniform-random episodes of the target env (own seed stream)
+    rollout_length: 500
+    anchor_segments: 64
+    knn_k: 5            # novelty = mean over a segment's steps of the distance to the 5th nearest random state
+    state_stride: 5     # every 5th random state is a reference
+  cpa_rank:             # beyond the paper: anchored fused GW + rank aggregation (pipeline/labels/rank.py)
+    anchor_episodes: 4
+    rollout_length: 500
+    anchor_segments: 64
+    knn_k: 5
+    state_stride: 5
+    batch_size: 8       # N target segments per GW problem
+    anchors_per_problem: 4   # R random anchors per problem, pinned to the source's least-preferred rows
+    appearances: 3      # problems each target segment appears in
+    alpha: 0.5          # GW term weight; 1 - alpha: the anchor pin
+    prior_weight: 0.0   # rank fusion with random_prior (0: transfer only)
+    margin: 0.0         # score differences within it are labelled 0.5
+    max_iter: 20        # outer GW iterations (cpa.max_iter for CPA): all-pairs accuracy on faucet-close ->
+                        # door-close was 0.814 at 200 and 0.815 at 20, at 2.6x less time
 
 iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
   hidden: [256, 256]    # actor, critic, value

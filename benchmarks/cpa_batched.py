@@ -19,8 +19,8 @@ import numpy as np
 
 from pipeline.artifacts import read_store
 from pipeline.config import load_config
-from pipeline.labels.cpa import (batches_needed, minmax_binarise, pairwise_cost, prepare, scale_costs,
-                                 transfer_scores)
+from pipeline.labels.cpa import minmax_binarise, scale_costs, transfer_scores
+from pipeline.labels.pairs import batches_needed, pairwise_cost, prepare
 from pipeline.labels.gw import GWSettings, entropic_gw_batch, pot_gw_one_by_one
 
 

@@ -10,7 +10,8 @@ Leftovers of dead writers go on the next write of the same output (:func:`clean_
 also puts back a folder parked by a swap that was cut short) and whenever a ``pearl`` command starts
 (:func:`sweep_leftovers` over ``data/`` and ``reports/``), so they also go when DVC restores a
 killed stage from its run cache instead of rerunning it. ``<owner>`` is the writer's pid and kernel
-start time, so a live concurrent writer's siblings are never touched, even after pid reuse.
+start time, so a live concurrent writer's siblings are never touched, even after pid reuse (on the
+same host: a workspace shared by several machines would need a host in the owner too).
 
 Fault injection for tests: ``PEARL_FAULT=<event>:<output name>`` (a shell pattern) makes the
 process SIGKILL itself at that point. Events: ``writing`` (half of a file's bytes are written),

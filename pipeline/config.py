@@ -144,14 +144,30 @@ class SACConfig(Section):
     log_std_max: float = Field(ge=0.0, le=20.0)
 
 
+class CurriculumTargetConfig(Section):
+    """The cheap stand-in for a PEBBLE buffer (pipeline/collect/curriculum.py): random episodes, then
+    the expert whose competence (1 - random-action probability) grows linearly over the run, with
+    segments queried PEBBLE-style from the recent episodes."""
+
+    random_episodes: int = Field(ge=0, le=100_000, description="uniform-random episodes first (PEBBLE's seed steps)")
+    episodes: int = Field(ge=1, le=100_000, description="episodes of the growing policy")
+    start_competence: float = Field(ge=0.0, le=1.0)
+    final_competence: float = Field(ge=0.0, le=1.0)
+    random_hold: int = Field(ge=1, le=500, description="steps a random action is held")
+    action_noise_std: float = Field(ge=0.0, le=10.0, description="Gaussian noise on expert actions")
+    query_every: int = Field(ge=1, le=100_000, description="episodes between feedback sessions")
+    query_window: int = Field(ge=1, le=100_000, description="a session queries the last N episodes")
+
+
 class TargetConfig(Section):
     """Target offline dataset and its candidate segment set."""
 
-    collector: Literal["scripted", "pebble"]
+    collector: Literal["scripted", "curriculum", "pebble"]
     episode_length: int = Field(ge=10, le=500)
     segment_length: int = Field(ge=2, le=500, description="H of the candidate segments")
     num_segments: int = Field(ge=2, le=10_000_000, description="candidate segments drawn for labelling")
     scripted: ScriptedTargetConfig
+    curriculum: CurriculumTargetConfig
     pebble: PebbleConfig
 
     @model_validator(mode="after")
@@ -366,7 +382,8 @@ class VideoConfig(Section):
 
 CostName = Literal["euclidean", "cosine"]
 ActionFeature = Literal["magnitude", "smoothness", "autocorrelation", "spread"]
-LabelMethod = Literal["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed", "few_shot_oracle"]
+LabelMethod = Literal["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed", "few_shot_oracle", "random_prior",
+                      "cpa_rank"]  # pipeline.labels.registry lists them; tests/test_labels_registry.py keeps the two equal
 
 
 class CPAConfig(Section):
@@ -432,6 +449,34 @@ class FewShotOracleConfig(Section):
     oracle_labels: int = Field(ge=1, le=10_000_000, description="must equal labels.mixed.oracle_labels")
 
 
+class RandomPriorConfig(Section):
+    """random_prior: no source; segments further from uniform-random target rollouts are better."""
+
+    anchor_episodes: int = Field(ge=1, le=10_000, description="uniform-random episodes of the target env")
+    rollout_length: int = Field(ge=2, le=100_000, description="steps per random episode (>= the segment length)")
+    anchor_segments: int = Field(ge=1, le=1_000_000, description="random windows cut from the rollouts")
+    knn_k: int = Field(ge=1, le=1000, description="novelty = mean distance to the k-th nearest random state")
+    state_stride: int = Field(ge=1, le=1000, description="every n-th random state is a reference (speed)")
+
+
+class CPARankConfig(RandomPriorConfig):
+    """cpa_rank: anchored fused GW with rank aggregation (pipeline/labels/rank.py)."""
+
+    batch_size: int = Field(ge=2, le=256, description="N target segments per GW problem")
+    anchors_per_problem: int = Field(ge=1, le=256, description="R random anchors added to every problem")
+    appearances: int = Field(ge=1, le=100, description="problems each target segment appears in")
+    alpha: float = Field(ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the anchor pin")
+    prior_weight: float = Field(ge=0.0, le=1.0, description="rank-fusion weight of the random prior (0: transfer only)")
+    margin: float = Field(ge=0.0, le=1.0, description="score differences within it are labelled 0.5")
+    max_iter: int = Field(ge=1, le=100_000, description="outer GW iterations (the other solver knobs: cpa)")
+
+    @model_validator(mode="after")
+    def _enough_anchors(self) -> "CPARankConfig":
+        if self.anchors_per_problem > self.anchor_segments:
+            raise ValueError(f"anchors_per_problem={self.anchors_per_problem} exceeds anchor_segments={self.anchor_segments}")
+        return self
+
+
 class LabelsConfig(Section):
     """labels@<source>-<target>-<method>: label sets on target segment pairs, and their accuracy."""
 
@@ -445,6 +490,8 @@ class LabelsConfig(Section):
     noisy: NoisyLabelsConfig
     mixed: MixedLabelsConfig
     few_shot_oracle: FewShotOracleConfig
+    random_prior: RandomPriorConfig
+    cpa_rank: CPARankConfig
 
     @model_validator(mode="after")
     def _few_shot_matches_mixed(self) -> "LabelsConfig":

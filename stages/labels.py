@@ -29,7 +29,7 @@ def labels(
     params: Path = PARAMS_OPTION,
 ) -> None:
     """Label target pairs with METHOD (params: seed, cpa, labels.num_labels*, labels.<method>)."""
-    from pipeline.labels.cpa import LabelingError
+    from pipeline.labels.pairs import LabelingError
     from pipeline.labels.methods import build_labels, label_params
     from pipeline.labels.metrics import label_metrics
 

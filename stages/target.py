@@ -44,6 +44,11 @@ def target(
 
             arrays, attrs = collect_pebble(task, cfg, out)
             attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target), "sac": to_params(cfg.sac)}
+        elif cfg.target.collector == "curriculum":
+            from pipeline.collect.curriculum import collect_curriculum
+
+            arrays, attrs = collect_curriculum(task, cfg.target, cfg.seed)
+            attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target)}
         else:
             arrays, attrs = collect_scripted(task, cfg.target, cfg.seed)
             attrs["params"] = {"seed": cfg.seed, "target": to_params(cfg.target)}

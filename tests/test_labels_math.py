@@ -7,7 +7,8 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline.labels.cpa import matching_matrix, minmax_binarise, pairwise_cost, transfer_scores
+from pipeline.labels.cpa import matching_matrix, minmax_binarise, transfer_scores
+from pipeline.labels.pairs import pairwise_cost
 from pipeline.labels.gw import GWSettings, _diagnose, entropic_gw_batch, pot_gw_one_by_one, scale_costs
 from pipeline.labels.mix import mix_oracle
 from pipeline.labels.noisy import flip_labels
@@ -171,7 +172,7 @@ def test_flip_labels_flips_an_exact_fraction_and_keeps_ties():
 
 
 def test_mix_oracle_replaces_exactly_f_labels():
-    from pipeline.labels.cpa import LabelSet
+    from pipeline.labels.pairs import LabelSet
 
     count = 100
     oracle = np.ones(count, dtype=np.float32)

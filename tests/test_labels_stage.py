@@ -130,7 +130,8 @@ def test_cpa_on_a_copy_of_the_source_reproduces_the_source_labels(tiny):
     K-means is bypassed (with M = 4 it may split 3/1); each batch is the four segments, shuffled.
     """
     from pipeline.config import parse_config
-    from pipeline.labels.cpa import CPAProblemSet, PairSampler, cpa_labels, segment_features, source_segments
+    from pipeline.labels.cpa import cpa_labels
+    from pipeline.labels.pairs import CPAProblemSet, PairSampler, segment_features, source_segments
 
     src = copy_of_source_as_target(tiny, "copy.zarr")
     cfg = parse_config(yaml.safe_load((tiny / "params.yaml").read_text()))

@@ -1,12 +1,16 @@
-"""One entry point per label method, all on the same seeded target pairs (see pipeline.labels.cpa)."""
+"""Label sets of any registered method (pipeline.labels.registry), all on the same seeded target pairs."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
 from pipeline.artifacts import Store
 from pipeline.config import Config, to_params
-from pipeline.labels.cpa import CPAProblemSet, LabelSet, assemble, batches_needed, check_label_count, cpa_labels, prepare
+from pipeline.labels import registry
+from pipeline.labels.cpa import cpa_labels
+from pipeline.labels.pairs import CPAProblemSet, LabelSet, PairSampler, assemble, batches_needed, check_label_count, prepare
 from pipeline.labels.mix import mix_oracle, oracle_pairs_only
 from pipeline.labels.noisy import flip_labels
 from pipeline.labels.similarity import similarity_labels
@@ -20,9 +24,12 @@ def scripted_labels(problems: CPAProblemSet, num_labels: int, batch_size: int) -
     return labels
 
 
-def build_labels(method: str, source: Store, target: Store, cfg: Config) -> tuple[LabelSet, list[dict]]:
-    """The label set of ``method`` for the (source, target) stores, and the K-means cluster summary."""
-    problems = prepare(source, target, cfg.cpa, cfg.seed)
+def build_labels(method: str, source: Store, target: Store, cfg: Config,
+                 problems: CPAProblemSet | None = None) -> tuple[LabelSet, list[dict]]:
+    """The label set of ``method`` for the (source, target) stores, and the K-means cluster summary.
+    ``problems`` (from :func:`prepare` with the same stores and cfg) skips the clustering; its pair
+    stream is restarted, so the result is the same as without it."""
+    problems = prepare(source, target, cfg.cpa, cfg.seed) if problems is None else fresh_stream(problems, cfg.seed)
     clusters = cluster_summary(problems.assignment, problems.target.returns)
     task = str(target.attrs["task"])
     key = f"labels.num_labels_by_target.{task}" if task in cfg.labels.num_labels_by_target else "labels.num_labels"
@@ -30,25 +37,46 @@ def build_labels(method: str, source: Store, target: Store, cfg: Config) -> tupl
     return _label(method, problems, cfg, cfg.labels.count_for(task)), clusters
 
 
+def fresh_stream(problems: CPAProblemSet, seed: int) -> CPAProblemSet:
+    """The same problems with the pair sampler restarted at ``seed`` (what :func:`prepare` opens)."""
+    sampler = PairSampler(problems.assignment, problems.sampler.batch_size, np.random.default_rng(seed))
+    return dataclasses.replace(problems, sampler=sampler)
+
+
 def _label(method: str, problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
-    if method == "scripted":
-        return scripted_labels(problems, count, cfg.cpa.batch_size)
-    if method == "noisy":
-        labels = scripted_labels(problems, count, cfg.cpa.batch_size)
-        labels.label, labels.extra["flipped"] = flip_labels(labels.oracle_label, cfg.labels.noisy.flip_fraction, cfg.seed)
-        return labels
-    if method == "similarity":
-        return similarity_labels(problems, count, cfg.cpa)
-    if method == "cpa":
-        return cpa_labels(problems, count, cfg.cpa)
-    if method == "cpa_fused":
-        return cpa_labels(problems, count, cfg.cpa, cfg.labels.cpa_fused)
-    if method == "mixed":
-        return mix_oracle(cpa_labels(problems, count, cfg.cpa), cfg.labels.mixed.oracle_labels, cfg.seed)
-    if method == "few_shot_oracle":
-        mixed = mix_oracle(cpa_labels(problems, count, cfg.cpa), cfg.labels.few_shot_oracle.oracle_labels, cfg.seed)
-        return oracle_pairs_only(mixed)
-    raise ValueError(f"unknown label method {method!r}")
+    return registry.get(method).build()(problems, cfg, count)
+
+
+# ---- the built-in methods' builders (registered in pipeline.labels.registry)
+def scripted_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    return scripted_labels(problems, count, cfg.cpa.batch_size)
+
+
+def noisy_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    labels = scripted_labels(problems, count, cfg.cpa.batch_size)
+    labels.label, labels.extra["flipped"] = flip_labels(labels.oracle_label, cfg.labels.noisy.flip_fraction, cfg.seed)
+    return labels
+
+
+def similarity_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    return similarity_labels(problems, count, cfg.cpa)
+
+
+def cpa_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    return cpa_labels(problems, count, cfg.cpa)
+
+
+def cpa_fused_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    return cpa_labels(problems, count, cfg.cpa, cfg.labels.cpa_fused)
+
+
+def mixed_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    return mix_oracle(cpa_labels(problems, count, cfg.cpa), cfg.labels.mixed.oracle_labels, cfg.seed)
+
+
+def few_shot_oracle_method(problems: CPAProblemSet, cfg: Config, count: int) -> LabelSet:
+    mixed = mix_oracle(cpa_labels(problems, count, cfg.cpa), cfg.labels.few_shot_oracle.oracle_labels, cfg.seed)
+    return oracle_pairs_only(mixed)
 
 
 def label_params(method: str, cfg: Config) -> dict:

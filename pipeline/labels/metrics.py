@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.labels.cpa import LabelSet
+from pipeline.labels.pairs import LabelSet
 
 
 def _accuracy(label: np.ndarray, oracle: np.ndarray) -> float | None:
@@ -38,6 +38,8 @@ def label_metrics(labels: LabelSet, source_task: str, target_task: str, method: 
         metrics["solver_not_converged"] = int((~extra["problem_converged"]).sum())
         metrics["max_marginal_error"] = float(extra["problem_marginal_error"][extra["problem_valid"]].max())
         metrics["mean_solver_iterations"] = float(extra["problem_iterations"].mean())
+    if "orientation_share" in labels.extra:
+        metrics["orientation_share"] = float(labels.extra["orientation_share"][0])
     if "is_oracle" in labels.extra:
         metrics["oracle_labels"] = int(labels.extra["is_oracle"].sum())
     return metrics

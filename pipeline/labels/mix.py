@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.labels.cpa import LabelingError, LabelSet
+from pipeline.labels.pairs import LabelingError, LabelSet
 
 MIX_STREAM = 2  # seeds the choice of oracle pairs apart from the pair sampler and the noise
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.config import CPAConfig
-from pipeline.labels.cpa import CPAProblemSet, LabelSet, LabelingError, assemble, batches_needed, pairwise_cost
+from pipeline.labels.pairs import CPAProblemSet, LabelingError, LabelSet, assemble, batches_needed, pairwise_cost
 
 
 class NotApplicableError(LabelingError):

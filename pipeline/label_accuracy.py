@@ -1,0 +1,202 @@
+"""The label-accuracy harness: every paper pair x label method x seed x data recipe, no training.
+
+For each data recipe (a target collector: ``scripted``, ``curriculum``, or ``pebble`` run stores
+given by path) and seed, the source and target stores are collected once into
+``<data_dir>/<recipe>/seed<s>/`` (reused when present: delete the folder after a code change)
+and every method labels the same seeded pairs. A row records accuracy against the oracle (overall,
+across and within the K-means clusters), the orientation share (methods with GW plans), the
+labelling time and the label count.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from pipeline.artifacts import read_store, write_store
+from pipeline.config import Config, parse_config, to_params
+from pipeline.labels.pairs import prepare
+
+METAWORLD_PAIRS = tuple((s, t) for s in ("button-press", "faucet-close")
+                        for t in ("window-open", "door-close", "drawer-open", "sweep-into"))
+ROBOMIMIC_PAIRS = (("square-mh", "lift-mh"), ("square-mh", "can-mh"))
+RECIPES = ("scripted", "curriculum")
+
+
+@dataclass(frozen=True)
+class HarnessPlan:
+    pairs: tuple[tuple[str, str], ...]
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...]
+    recipes: tuple[str, ...]
+    pebble_stores: dict[str, Path]  # target task -> a PEBBLE run's store (recipe "pebble")
+    data_dir: Path
+
+
+def recipe_config(params: dict[str, Any], recipe: str, seed: int, plan: HarnessPlan) -> Config:
+    """The params with this seed, recipe, the plan's tasks and methods (validated)."""
+    data = json.loads(json.dumps(params))
+    data["seed"] = seed
+    data["sources"] = sorted({s for s, _ in plan.pairs})
+    data["targets"] = sorted({t for _, t in plan.pairs})
+    data["labels"]["methods"] = list(plan.methods)
+    data["labels"]["num_labels_by_target"] = {}
+    if recipe in ("scripted", "curriculum"):
+        data["target"]["collector"] = recipe
+    for key in ("runs", "ipl_runs"):
+        if key in data:
+            data[key] = {}
+    for key in ("columns", "ipl_columns"):
+        if key in data:
+            data[key] = type(data[key])()
+    return parse_config(data, origin=f"label-accuracy ({recipe}, seed {seed})")
+
+
+def _store(path: Path, kind: str, make: Callable[[], tuple[dict, dict]]):
+    if not path.exists():
+        arrays, attrs = make()
+        write_store(path, kind, arrays, attrs)
+    return read_store(path, kind)
+
+
+def source_store(task: str, cfg: Config, folder: Path):
+    def make():
+        if task.endswith(("-mh", "-ph")):
+            from pipeline.collect.robomimic_source import collect_robomimic_source
+
+            return collect_robomimic_source(task, cfg)
+        from pipeline.collect.source import collect_source
+
+        arrays, attrs = collect_source(task, cfg.source, cfg.seed)
+        return arrays, {**attrs, "params": {"seed": cfg.seed, "source": to_params(cfg.source)}}
+    return _store(folder / "source" / f"{task}.zarr", "source", make)
+
+
+def target_store(task: str, cfg: Config, recipe: str, folder: Path, plan: HarnessPlan):
+    if recipe == "pebble":
+        return read_store(plan.pebble_stores[task], "target")
+
+    def make():
+        if task.endswith(("-mh", "-ph")):
+            from pipeline.collect.robomimic_mh import collect_scripted_mh
+
+            return collect_scripted_mh(task, cfg, folder / "robomimic" / f"{task}.hdf5")
+        if recipe == "curriculum":
+            from pipeline.collect.curriculum import collect_curriculum
+
+            arrays, attrs = collect_curriculum(task, cfg.target, cfg.seed)
+        else:
+            from pipeline.collect.scripted import collect_scripted
+
+            arrays, attrs = collect_scripted(task, cfg.target, cfg.seed)
+        return arrays, {**attrs, "params": {"seed": cfg.seed, "target": to_params(cfg.target)}}
+    return _store(folder / "target" / f"{task}.zarr", "target", make)
+
+
+def label_row(method: str, source, target, cfg: Config, recipe: str, problems) -> dict:
+    """Label one pair with one method (on the pair's prepared problems) and measure it."""
+    from pipeline.labels.methods import build_labels
+    from pipeline.labels.metrics import label_metrics
+
+    start = time.perf_counter()
+    labels, _ = build_labels(method, source, target, cfg, problems)
+    seconds = time.perf_counter() - start
+    metrics = label_metrics(labels, source.attrs["task"], target.attrs["task"], method)
+    return {"source": source.attrs["task"], "target": target.attrs["task"], "method": method, "seed": cfg.seed,
+            "data": recipe, "accuracy": metrics["accuracy"],
+            "accuracy_cross_cluster": metrics["accuracy_cross_cluster"],
+            "accuracy_within_cluster": metrics["accuracy_within_cluster"],
+            "orientation_share": metrics.get("orientation_share"), "num_labels": metrics["num_labels"],
+            "predicted_ties": metrics["predicted_ties"], "seconds": round(seconds, 3)}
+
+
+def run_harness(params: dict[str, Any], plan: HarnessPlan, progress: Callable[[dict], None] = lambda row: None) -> list[dict]:
+    rows = []
+    for recipe in plan.recipes:
+        pairs = [p for p in plan.pairs if recipe != "pebble" or p[1] in plan.pebble_stores]
+        for seed in plan.seeds:
+            cfg = recipe_config(params, recipe, seed, plan)
+            folder = plan.data_dir / ("scripted" if recipe == "pebble" else recipe) / f"seed{seed}"
+            for source_task, target_task in pairs:
+                source = source_store(source_task, cfg, folder)
+                target = target_store(target_task, cfg, recipe, folder, plan)
+                problems = prepare(source, target, cfg.cpa, cfg.seed)  # K-means once per pair and seed
+                for method in plan.methods:
+                    row = label_row(method, source, target, cfg, recipe, problems)
+                    rows.append(row)
+                    progress(row)
+    return rows
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """Mean and std over seeds per (data, pair, method)."""
+    groups: dict[tuple, list[dict]] = {}
+    for row in rows:
+        groups.setdefault((row["data"], f"{row['source']}->{row['target']}", row["method"]), []).append(row)
+    out = []
+    for (data, pair, method), members in groups.items():
+        def stat(key):
+            values = [m[key] for m in members if m[key] is not None and not np.isnan(m[key])]
+            return (float(np.mean(values)), float(np.std(values))) if values else (None, None)
+        acc, acc_std = stat("accuracy")
+        out.append({"data": data, "pair": pair, "method": method, "seeds": len(members), "accuracy": acc,
+                    "accuracy_std": acc_std, "cross": stat("accuracy_cross_cluster")[0],
+                    "within": stat("accuracy_within_cluster")[0], "orientation": stat("orientation_share")[0],
+                    "seconds": stat("seconds")[0]})
+    return out
+
+
+def _pct(value) -> str:
+    return "-" if value is None else f"{100 * value:.1f}"
+
+
+def markdown(rows: list[dict], default_method: str, baseline: str = "random_prior") -> str:
+    summary = summarise(rows)
+    lines = ["# Label accuracy (no training): every pair x method x seed x data recipe", "",
+             f"Default aligner: `{default_method}`. Accuracy % against the oracle, mean ± std over seeds; "
+             "cross / within: the K-means clusters; orient.: the source experts' plan mass on the "
+             "higher-return cluster (methods with plans). Produced by `pearl study label-accuracy`.", ""]
+    for data in dict.fromkeys(r["data"] for r in summary):
+        mine = [r for r in summary if r["data"] == data]
+        methods = list(dict.fromkeys(r["method"] for r in mine))
+        pairs = list(dict.fromkeys(r["pair"] for r in mine))
+        lines += [f"## Data: {data}", "", "| pair | " + " | ".join(methods) + " |",
+                  "| --- |" + " --- |" * len(methods)]
+        cell = {(r["pair"], r["method"]): r for r in mine}
+        for pair in pairs:
+            values = []
+            for m in methods:
+                r = cell.get((pair, m))
+                values.append("-" if r is None or r["accuracy"] is None else
+                              f"{_pct(r['accuracy'])} ± {_pct(r['accuracy_std'])}")
+            lines.append(f"| {pair} | " + " | ".join(values) + " |")
+        means = []
+        for m in methods:
+            accs = [cell[(p, m)]["accuracy"] for p in pairs if (p, m) in cell and cell[(p, m)]["accuracy"] is not None]
+            means.append(f"**{_pct(np.mean(accs))}** (min {_pct(min(accs))})" if accs else "-")
+        lines += ["| mean over pairs (min pair) | " + " | ".join(means) + " |", ""]
+        lines += ["| pair, method | cross | within | orient. | seconds |", "| --- | --- | --- | --- | --- |"]
+        for r in mine:
+            lines.append(f"| {r['pair']}, {r['method']} | {_pct(r['cross'])} | {_pct(r['within'])} | "
+                         f"{_pct(r['orientation'])} | {r['seconds']:.2f} |")
+        if baseline in methods:
+            lines += ["", f"Transfer minus the source-free `{baseline}` (points), per pair:", "",
+                      "| pair | " + " | ".join(m for m in methods if m != baseline) + " |",
+                      "| --- |" + " --- |" * (len(methods) - 1)]
+            for pair in pairs:
+                base = cell.get((pair, baseline))
+                diffs = []
+                for m in methods:
+                    if m == baseline:
+                        continue
+                    r = cell.get((pair, m))
+                    ok = r and base and r["accuracy"] is not None and base["accuracy"] is not None
+                    diffs.append(f"{100 * (r['accuracy'] - base['accuracy']):+.1f}" if ok else "-")
+                lines.append(f"| {pair} | " + " | ".join(diffs) + " |")
+        lines.append("")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,140 @@
+"""Two label methods built on label-free anchors (uniform-random rollouts of the target env).
+
+``random_prior`` (a baseline that uses no source task): score = novelty of a segment's states
+w.r.t. the random rollouts' states (:func:`pipeline.labels.anchors.novelty_scores`).
+
+``cpa_rank`` (beyond the paper), per target segment a continuous score from many small problems:
+
+1. every round permutes the K candidate segments and cuts them into problems of N, so each
+   segment appears in exactly ``appearances`` problems; each problem also holds R anchor
+   segments (random rollouts of the target env);
+2. fused GW between the M source segments and the N + R target ones: the GW term on intra-task
+   costs (as CPA), plus a linear term that costs ``v_i`` to send source segment i to an anchor,
+   where ``v_i`` is i's source win rate scaled to [0, 1]: anchors are pinned to the source's
+   least-preferred segments, which fixes the orientation that plain GW leaves to chance;
+3. a segment's score in a problem is the plan-weighted source win rate of the rows it receives,
+   s_j = sum_i T_ij v_i / sum_i T_ij; its final score is the mean over its problems (rank
+   aggregation: pairs inside one K-means cluster are ordered too, no coin flip);
+4. optionally fused with the random prior by normalised ranks (``prior_weight``);
+5. every shared pair is labelled by score difference, 0.5 within ``margin``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.stats import rankdata
+
+from pipeline.labels.anchors import anchor_segments, labels_from_scores, novelty_scores, random_rollouts
+from pipeline.labels.cpa import pairwise_cost
+from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
+from pipeline.labels.pairs import (CPAProblemSet, LabelSet, Segments, assemble, batches_needed, plan_orientation,
+                                   segment_features)
+
+if TYPE_CHECKING:
+    from pipeline.config import Config
+
+
+def source_win_rate(prefs: np.ndarray) -> np.ndarray:
+    """v_i = mean over i' != i of P(i preferred over i') (prefs[i', i] = P(i preferred over i'))."""
+    count = len(prefs)
+    return prefs.sum(axis=0) / max(count - 1, 1)
+
+
+def anchored_problems(count: int, batch: int, appearances: int, rng: np.random.Generator) -> np.ndarray:
+    """Problems (B, batch) over ``count`` segments: each round is a permutation cut into problems,
+    the last problem of a round topped up from the round's start, so each segment appears
+    ``appearances`` times (a few twice more where count % batch != 0)."""
+    if count < batch:
+        raise ValueError(f"{count} candidate segments cannot fill a problem of {batch}")
+    rows = []
+    for _ in range(appearances):
+        order = rng.permutation(count)
+        padded = np.concatenate([order, order[: (-count) % batch]])
+        rows.append(padded.reshape(-1, batch))
+    return np.concatenate(rows)
+
+
+def plan_scores(plans: np.ndarray, value: np.ndarray, columns: int) -> np.ndarray:
+    """Per problem and target column j < ``columns``: sum_i T_ij v_i / sum_i T_ij."""
+    part = plans[:, :, :columns]
+    mass = part.sum(axis=1)
+    return (part * value[None, :, None]).sum(axis=1) / np.maximum(mass, 1e-300)
+
+
+def aggregate(problems: np.ndarray, scores: np.ndarray, count: int) -> np.ndarray:
+    """Mean score of each segment over the problems it appears in."""
+    total, seen = np.zeros(count), np.zeros(count)
+    np.add.at(total, problems.ravel(), scores.ravel())
+    np.add.at(seen, problems.ravel(), 1.0)
+    return total / np.maximum(seen, 1.0)
+
+
+def anchored_gw_scores(source_features: np.ndarray, value: np.ndarray, target_features: np.ndarray,
+                       anchor_features: np.ndarray, problems: np.ndarray, anchor_index: np.ndarray,
+                       cost: str, alpha: float, settings: GWSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Plan-weighted source value of every problem's target columns (B, N) under anchored fused GW,
+    and the plans (B, M, N + R)."""
+    count, batch = problems.shape
+    span = value.max() - value.min()
+    pin = (value - value.min()) / span if span > 0 else np.zeros_like(value)
+    features = np.concatenate([target_features[problems], anchor_features[anchor_index]], axis=1)
+    cost_source = pairwise_cost(source_features, source_features, cost)
+    cost_source = scale_costs(np.broadcast_to(cost_source, (count, *cost_source.shape)).copy())
+    cost_target = scale_costs(pairwise_cost(features, features, cost))
+    linear = np.zeros((count, len(value), features.shape[1]))
+    linear[:, :, batch:] = pin[None, :, None]  # anchors cost v_i: they go to the least-preferred rows
+    result = entropic_gw_batch(cost_source, cost_target, settings, linear, alpha)
+    return plan_scores(result.plans, value, batch), result.plans
+
+
+def fuse_ranks(primary: np.ndarray, prior: np.ndarray, weight: float) -> np.ndarray:
+    """(1 - w) rank(primary) + w rank(prior), ranks scaled to [0, 1]."""
+    def scaled(x: np.ndarray) -> np.ndarray:
+        return (rankdata(x) - 1.0) / max(len(x) - 1, 1)
+    return (1.0 - weight) * scaled(primary) + weight * scaled(prior)
+
+
+def _anchors(problems: CPAProblemSet, cfg: "Config", knobs) -> tuple[Segments, np.ndarray]:
+    """Random-rollout anchor segments of the target env and all their states (for the novelty)."""
+    obs, act = random_rollouts(problems.target_task, knobs.anchor_episodes, knobs.rollout_length, cfg.seed)
+    length = problems.target.observations.shape[1]
+    return anchor_segments(obs, act, length, knobs.anchor_segments, cfg.seed), obs
+
+
+def _labelled(problems: CPAProblemSet, cfg: "Config", count: int, score: np.ndarray, margin: float) -> LabelSet:
+    labels = assemble(problems, problems.sampler.draw(batches_needed(count, cfg.cpa.batch_size)), count, None, None)
+    labels.label = labels_from_scores(score, labels.first, labels.second, margin)
+    labels.raw_score = score[labels.second] - score[labels.first]
+    labels.extra["segment_score"] = score
+    return labels
+
+
+# ---- ALGO LOGIC: the two methods' builders (registered in pipeline.labels.registry)
+def random_prior_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> LabelSet:
+    knobs = cfg.labels.random_prior
+    _, states = _anchors(problems, cfg, knobs)
+    score = novelty_scores(problems.target.observations, states[:, :: knobs.state_stride], knobs.knn_k)
+    return _labelled(problems, cfg, count, score, 0.0)
+
+
+def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> LabelSet:
+    knobs = cfg.labels.cpa_rank
+    anchors, states = _anchors(problems, cfg, knobs)
+    rng = np.random.default_rng(cfg.seed + 1)
+    target_count = len(problems.target)
+    batches = anchored_problems(target_count, knobs.batch_size, knobs.appearances, rng)
+    anchor_index = np.stack([rng.choice(len(anchors), knobs.anchors_per_problem, replace=False) for _ in batches])
+    value = source_win_rate(problems.prefs)
+    settings = GWSettings.from_config(cfg.cpa, max_iter=knobs.max_iter)
+    per_problem, plans = anchored_gw_scores(problems.source_features, value, problems.target_features,
+                                     segment_features(anchors, cfg.cpa.normalise), batches, anchor_index,
+                                     cfg.cpa.cost, knobs.alpha, settings)
+    score = aggregate(batches, per_problem, target_count)
+    if knobs.prior_weight > 0:
+        novelty = novelty_scores(problems.target.observations, states[:, :: knobs.state_stride], knobs.knn_k)
+        score = fuse_ranks(score, novelty, knobs.prior_weight)
+    labels = _labelled(problems, cfg, count, score, knobs.margin)
+    labels.extra["orientation_share"] = np.array([plan_orientation(problems, plans[:, :, : knobs.batch_size], batches)])
+    return labels
