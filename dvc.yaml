@@ -503,10 +503,11 @@ stages:
       - reports/similarity.md:
           cache: false
 
-  report:               # reports/results.md: Table 1 layout, ours beside the paper's
-    cmd: pearl report --out reports/results.md
+  report:               # reports/results.{md,json}: Table 1 layout, ours beside the paper's; intervals over seeds
+    cmd: pearl report --out reports/results.md --json reports/results.json
     deps:
       - reports/eval      # success, and the video links
+      - reports/rewards   # reward-model oracle accuracy, for the Spearman line
       - reports/labels
       - reports/curves    # the learning-curve plot
       - reports/similarity.md
@@ -521,6 +522,9 @@ stages:
       - pipeline/envs
       - stages/report.py
       - pipeline/report.py
+      - pipeline/stats.py   # the bootstrap intervals, IQM, P(improvement), Spearman
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # each label method's kind (oracle, transfer, baseline)
     params:
       - profile
       - sources
@@ -535,4 +539,7 @@ stages:
       - reports/results.md:
           cache: false
       - reports/plots/learning_curves.png:
+          cache: false
+    metrics:
+      - reports/results.json:
           cache: false

@@ -145,6 +145,7 @@ labels:                 # labels@<source>-<target>-<method>
     margin: 0.0         # score differences within it are labelled 0.5
     max_iter: 20        # outer GW iterations (cpa.max_iter for CPA): all-pairs accuracy on faucet-close ->
                         # door-close was 0.814 at 200 and 0.815 at 20, at 2.6x less time
+    shared_features: [hand_object_distance, hand_object_min_distance]  # cross-task cost (Meta-World layout); [] = none
 
 iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
   hidden: [256, 256]    # actor, critic, value

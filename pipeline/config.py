@@ -449,6 +449,9 @@ class FewShotOracleConfig(Section):
     oracle_labels: int = Field(ge=1, le=10_000_000, description="must equal labels.mixed.oracle_labels")
 
 
+SharedFeature = Literal["hand_object_distance", "hand_object_min_distance", "hand_speed", "action_magnitude"]
+
+
 class RandomPriorConfig(Section):
     """random_prior: no source; segments further from uniform-random target rollouts are better."""
 
@@ -469,6 +472,7 @@ class CPARankConfig(RandomPriorConfig):
     prior_weight: float = Field(ge=0.0, le=1.0, description="rank-fusion weight of the random prior (0: transfer only)")
     margin: float = Field(ge=0.0, le=1.0, description="score differences within it are labelled 0.5")
     max_iter: int = Field(ge=1, le=100_000, description="outer GW iterations (the other solver knobs: cpa)")
+    shared_features: tuple[SharedFeature, ...] = Field(description="cross-task linear cost on these descriptors; [] = none")
 
     @model_validator(mode="after")
     def _enough_anchors(self) -> "CPARankConfig":

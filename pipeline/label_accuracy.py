@@ -36,6 +36,7 @@ class HarnessPlan:
     recipes: tuple[str, ...]
     pebble_stores: dict[str, Path]  # target task -> a PEBBLE run's store (recipe "pebble")
     data_dir: Path
+    variants: tuple[tuple[str, str, dict], ...] = ()  # (row name, method, {dotted key under labels.<method>: value})
 
 
 def recipe_config(params: dict[str, Any], recipe: str, seed: int, plan: HarnessPlan) -> Config:
@@ -55,6 +56,13 @@ def recipe_config(params: dict[str, Any], recipe: str, seed: int, plan: HarnessP
         if key in data:
             data[key] = type(data[key])()
     return parse_config(data, origin=f"label-accuracy ({recipe}, seed {seed})")
+
+
+def variant_config(cfg: Config, method: str, overrides: dict) -> Config:
+    """``cfg`` with ``labels.<method>.<key>`` overridden (validated like params.yaml)."""
+    data = cfg.model_dump(mode="json", by_alias=True)
+    data["labels"][method].update(overrides)
+    return parse_config(data, origin=f"variant of {method}")
 
 
 def _store(path: Path, kind: str, make: Callable[[], tuple[dict, dict]]):
@@ -126,8 +134,10 @@ def run_harness(params: dict[str, Any], plan: HarnessPlan, progress: Callable[[d
                 source = source_store(source_task, cfg, folder)
                 target = target_store(target_task, cfg, recipe, folder, plan)
                 problems = prepare(source, target, cfg.cpa, cfg.seed)  # K-means once per pair and seed
-                for method in plan.methods:
-                    row = label_row(method, source, target, cfg, recipe, problems)
+                jobs = [(m, m, cfg) for m in plan.methods]
+                jobs += [(name, m, variant_config(cfg, m, o)) for name, m, o in plan.variants]
+                for name, method, method_cfg in jobs:
+                    row = {**label_row(method, source, target, method_cfg, recipe, problems), "method": name}
                     rows.append(row)
                     progress(row)
     return rows

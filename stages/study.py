@@ -151,3 +151,68 @@ def budget_line(params: dict) -> str:
     iql, evaluation = params.get("iql", {}), params.get("eval", {})
     return (f"Budget ({params.get('profile', '?')} profile): {seeds} seeds per run, {iql.get('steps')} IQL steps, "
             f"{evaluation.get('episodes')} evaluation episodes per seed, {params.get('labels', {}).get('num_labels')} labels.")
+
+
+DEFAULT_ALIGNER = "cpa_rank"
+
+
+@study_app.command("label-accuracy")
+def label_accuracy(
+    methods: str = typer.Option("cpa,cpa_fused,similarity,random_prior,cpa_rank", help="comma-separated label methods"),
+    seeds: str = typer.Option("0,1,2", help="seeds, e.g. 0,1,2 (data and labels)"),
+    recipes: str = typer.Option("scripted,curriculum", help="target data recipes: scripted, curriculum (collected and cached)"),
+    pebble: list[str] = typer.Option(None, "--pebble", help="task=path of a PEBBLE run's target store (recipe 'pebble'), repeatable"),
+    robomimic: bool = typer.Option(False, help="also the Robomimic pairs square->lift, square->can"),
+    pair: list[str] = typer.Option(None, "--pair", help="source:target (repeatable); default: the 8 Meta-World paper pairs"),
+    variant: list[str] = typer.Option(None, "--variant", help="NAME=METHOD:key=value[;key=value]: a method with "
+                                      "overridden labels.<METHOD> knobs, reported as row NAME (repeatable)"),
+    data_dir: Path = typer.Option(Path("data/label-accuracy"), help="cache of the collected stores (delete after a collector change)"),
+    out: Path = typer.Option(Path("reports/studies/label-accuracy"), help="writes <out>.md and <out>.json"),
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Label accuracy of every paper pair x method x seed x data recipe (no training; params: the rest)."""
+    from pipeline.label_accuracy import METAWORLD_PAIRS, ROBOMIMIC_PAIRS, HarnessPlan, markdown, run_harness
+    from pipeline.labels import registry
+
+    with friendly_errors():
+        from pipeline.atomic import atomic_write_text
+        from pipeline.config import load_params
+
+        method_list = tuple(m.strip() for m in methods.split(",") if m.strip())
+        for m in method_list:
+            try:
+                registry.get(m)
+            except ValueError as err:
+                raise typer.BadParameter(f"--methods: {err}") from None
+        stores = {}
+        for item in pebble or []:
+            task, _, path = item.partition("=")
+            if not path:
+                raise typer.BadParameter(f"--pebble {item!r}: expected task=path/to/store.zarr")
+            stores[task] = Path(path)
+        pairs = tuple(tuple(p.split(":")) for p in pair) if pair else METAWORLD_PAIRS + (ROBOMIMIC_PAIRS if robomimic else ())
+        recipe_list = tuple(r for r in recipes.split(",") if r) + (("pebble",) if stores else ())
+        plan = HarnessPlan(pairs, method_list, tuple(int(s) for s in seeds.split(",")), recipe_list, stores, data_dir,
+                           tuple(_variant(v) for v in variant or []))
+        rows = run_harness(load_params(params), plan, lambda r: typer.echo(
+            f"{r['data']} seed {r['seed']} {r['source']}->{r['target']} {r['method']}: "
+            f"accuracy {r['accuracy'] if r['accuracy'] is None else round(r['accuracy'], 3)}, {r['seconds']:.1f} s"))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out.with_suffix(".json"), json.dumps({"default_method": DEFAULT_ALIGNER, "rows": rows}, indent=1) + "\n")
+        atomic_write_text(out.with_suffix(".md"), markdown(rows, DEFAULT_ALIGNER))
+        typer.echo(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+
+
+def _variant(text: str) -> tuple[str, str, dict]:
+    """``name=method:key=value;key=value`` -> (name, method, {key: YAML value})."""
+    import yaml
+
+    name, _, rest = text.partition("=")
+    method, _, knobs = rest.partition(":")
+    if not name or not method or not knobs:
+        raise typer.BadParameter(f"--variant {text!r}: expected NAME=METHOD:key=value[;key=value]")
+    overrides = {}
+    for item in knobs.split(";"):
+        key, _, value = item.partition("=")
+        overrides[key] = yaml.safe_load(value)
+    return name, method, overrides

@@ -12,6 +12,9 @@ w.r.t. the random rollouts' states (:func:`pipeline.labels.anchors.novelty_score
    costs (as CPA), plus a linear term that costs ``v_i`` to send source segment i to an anchor,
    where ``v_i`` is i's source win rate scaled to [0, 1]: anchors are pinned to the source's
    least-preferred segments, which fixes the orientation that plain GW leaves to chance;
+   with ``shared_features`` the target columns also pay a cross-task cost: the distance between
+   source and target segments on descriptors every Meta-World task shares (hand-object distance,
+   hand speed, action size), so a target segment goes to the source rows it resembles;
 3. a segment's score in a problem is the plan-weighted source win rate of the rows it receives,
    s_j = sum_i T_ij v_i / sum_i T_ij; its final score is the mean over its problems (rank
    aggregation: pairs inside one K-means cluster are ordered too, no coin flip);
@@ -71,11 +74,46 @@ def aggregate(problems: np.ndarray, scores: np.ndarray, count: int) -> np.ndarra
     return total / np.maximum(seen, 1.0)
 
 
+# Meta-World's observation layout (shared by every task): hand xyz at 0:3, the first object's xyz at 4:7
+HAND, OBJECT = slice(0, 3), slice(4, 7)
+
+
+def _hand_object(segments: Segments) -> np.ndarray:
+    return np.linalg.norm(segments.observations[:, :, HAND] - segments.observations[:, :, OBJECT], axis=2)
+
+
+SHARED_FEATURES = {  # per segment, in units every Meta-World task shares (metres, action units)
+    "hand_object_distance": lambda seg: _hand_object(seg).mean(axis=1),
+    "hand_object_min_distance": lambda seg: _hand_object(seg).min(axis=1),
+    "hand_speed": lambda seg: np.linalg.norm(np.diff(seg.observations[:, :, HAND], axis=1), axis=2).mean(axis=1),
+    "action_magnitude": lambda seg: np.linalg.norm(seg.actions, axis=2).mean(axis=1),
+}
+
+
+def shared_features(segments: Segments, names: tuple[str, ...]) -> np.ndarray:
+    """(K, F) descriptors comparable across Meta-World tasks (hand, object and action only)."""
+    if names and segments.observations.shape[2] < OBJECT.stop:
+        raise ValueError(f"labels.cpa_rank.shared_features {list(names)} need Meta-World's observation layout "
+                         f"(hand 0:3, object 4:7); these observations have {segments.observations.shape[2]} dims: "
+                         "set shared_features: [] for this suite")
+    return np.stack([SHARED_FEATURES[n](segments).astype(np.float64) for n in names], axis=1)
+
+
+def feature_cost(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Cross-task cost (M, K): Euclidean distance of the features z-scored over both tasks together."""
+    pooled = np.concatenate([source, target])
+    mean, scale = pooled.mean(axis=0), pooled.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    return pairwise_cost((source - mean) / scale, (target - mean) / scale, "euclidean")
+
+
 def anchored_gw_scores(source_features: np.ndarray, value: np.ndarray, target_features: np.ndarray,
                        anchor_features: np.ndarray, problems: np.ndarray, anchor_index: np.ndarray,
-                       cost: str, alpha: float, settings: GWSettings) -> tuple[np.ndarray, np.ndarray]:
+                       cost: str, alpha: float, settings: GWSettings,
+                       cross_cost: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Plan-weighted source value of every problem's target columns (B, N) under anchored fused GW,
-    and the plans (B, M, N + R)."""
+    and the plans (B, M, N + R). ``cross_cost`` (M, K), scaled to [0, 1], is the linear cost of
+    the target columns (shared features); without it they cost nothing."""
     count, batch = problems.shape
     span = value.max() - value.min()
     pin = (value - value.min()) / span if span > 0 else np.zeros_like(value)
@@ -85,6 +123,8 @@ def anchored_gw_scores(source_features: np.ndarray, value: np.ndarray, target_fe
     cost_target = scale_costs(pairwise_cost(features, features, cost))
     linear = np.zeros((count, len(value), features.shape[1]))
     linear[:, :, batch:] = pin[None, :, None]  # anchors cost v_i: they go to the least-preferred rows
+    if cross_cost is not None:
+        linear[:, :, :batch] = np.moveaxis(cross_cost[:, problems], 1, 0)
     result = entropic_gw_batch(cost_source, cost_target, settings, linear, alpha)
     return plan_scores(result.plans, value, batch), result.plans
 
@@ -128,9 +168,14 @@ def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> Label
     anchor_index = np.stack([rng.choice(len(anchors), knobs.anchors_per_problem, replace=False) for _ in batches])
     value = source_win_rate(problems.prefs)
     settings = GWSettings.from_config(cfg.cpa, max_iter=knobs.max_iter)
+    cross = None
+    if knobs.shared_features:
+        cross = feature_cost(shared_features(problems.source, knobs.shared_features),
+                             shared_features(problems.target, knobs.shared_features))
+        cross = cross / max(cross.max(), 1e-12)
     per_problem, plans = anchored_gw_scores(problems.source_features, value, problems.target_features,
-                                     segment_features(anchors, cfg.cpa.normalise), batches, anchor_index,
-                                     cfg.cpa.cost, knobs.alpha, settings)
+                                            segment_features(anchors, cfg.cpa.normalise), batches, anchor_index,
+                                            cfg.cpa.cost, knobs.alpha, settings, cross)
     score = aggregate(batches, per_problem, target_count)
     if knobs.prior_weight > 0:
         novelty = novelty_scores(problems.target.observations, states[:, :: knobs.state_stride], knobs.knn_k)

@@ -1,0 +1,107 @@
+"""The mathematics of cpa_rank and random_prior on small hand-checked cases, and the registry."""
+
+from __future__ import annotations
+
+from typing import get_args
+
+import numpy as np
+import pytest
+
+from pipeline.config import LabelMethod
+from pipeline.labels import registry
+from pipeline.labels.anchors import labels_from_scores, novelty_scores
+from pipeline.labels.cpa import transfer_scores
+from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
+from pipeline.labels.pairs import pairwise_cost
+from pipeline.labels.rank import aggregate, anchored_gw_scores, anchored_problems, fuse_ranks, plan_scores, source_win_rate
+
+SETTINGS = GWSettings(epsilon=0.05, max_iter=200, tol=1e-9, sinkhorn_max_iter=2000, sinkhorn_tol=1e-6, marginal_tol=1e-3)
+
+
+def source_problem():
+    """Two tight experts (0, 1) preferred over two spread random segments (2, 3)."""
+    features = np.array([[0.0, 0.0], [0.3, 0.0], [6.0, -3.0], [6.0, 3.0]])
+    prefs = np.full((4, 4), 0.5)  # prefs[i, i'] = P(i' preferred over i)
+    prefs[np.ix_([2, 3], [0, 1])] = 1.0
+    prefs[np.ix_([0, 1], [2, 3])] = 0.0
+    np.fill_diagonal(prefs, 0.0)
+    return features, prefs
+
+
+def target_problem():
+    """The tighter target cluster is the WORSE one (near the random anchors), the better one spread."""
+    good = np.array([[40.0, 0.0], [40.0, 6.0], [46.0, 0.0], [46.0, 6.0]])
+    bad = np.array([[0.0, 0.0], [0.4, 0.0], [0.0, 0.4], [0.4, 0.4]])
+    anchors = np.array([[0.2, 0.2], [0.1, 0.3], [0.3, 0.1], [0.2, 0.0]])
+    return np.concatenate([good, bad]), anchors  # segments 0-3 good, 4-7 bad
+
+
+def test_source_win_rate():
+    _, prefs = source_problem()
+    np.testing.assert_allclose(source_win_rate(prefs), [5 / 6, 5 / 6, 1 / 6, 1 / 6])  # ties count 0.5
+
+
+def test_plain_gw_inverts_when_the_worse_cluster_is_tighter():
+    """The failure the anchors fix: CPA sends the tight source experts to the tight (worse) cluster."""
+    source, prefs = source_problem()
+    target, _ = target_problem()
+    cs = scale_costs(pairwise_cost(source, source, "euclidean")[None])
+    ct = scale_costs(pairwise_cost(target, target, "euclidean")[None])
+    plan = entropic_gw_batch(cs, ct, SETTINGS).plans
+    z = transfer_scores(plan, prefs)[0]  # z[j, j'] = P(j' preferred over j)
+    assert z[0, 4] > z[4, 0]  # Eq. 6 judges the bad segment 4 better than the good segment 0: inverted
+
+
+def test_anchors_orient_the_plan():
+    source, prefs = source_problem()
+    target, anchors = target_problem()
+    problems = np.arange(8)[None, :]
+    scores, plans = anchored_gw_scores(source, source_win_rate(prefs), target, anchors, problems,
+                                       np.arange(4)[None, :], "euclidean", 0.5, SETTINGS)
+    assert plans.shape == (1, 4, 12)
+    assert scores[0, :4].min() > scores[0, 4:].max()  # every good segment above every bad one
+
+
+def test_plan_scores_are_plan_weighted_values():
+    plans = np.array([[[0.25, 0.0, 0.0], [0.0, 0.25, 0.25], [0.25, 0.0, 0.0]]])  # (1, M=3, 3 columns)
+    value = np.array([1.0, 0.0, 0.5])
+    np.testing.assert_allclose(plan_scores(plans, value, 2), [[0.75, 0.0]])
+
+
+def test_rank_aggregation_recovers_a_known_ordering():
+    """Each problem scores its members by the true quality plus noise; the mean over problems orders
+    the segments, within-cluster pairs included."""
+    rng = np.random.default_rng(0)
+    quality = np.linspace(0.0, 1.0, 24)
+    problems = anchored_problems(24, 6, 20, rng)
+    assert problems.shape == (80, 6)
+    assert np.bincount(problems.ravel(), minlength=24).min() == 20  # every segment in every round
+    noisy = quality[problems] + rng.normal(0.0, 0.2, problems.shape)
+    score = aggregate(problems, noisy, 24)
+    assert np.all(np.diff(score[::4]) > 0)  # spaced segments strictly ordered
+    i, j = np.triu_indices(24, k=1)
+    assert np.mean(score[j] > score[i]) > 0.95
+
+
+def test_fuse_ranks_and_labels():
+    a, b = np.array([0.1, 0.2, 0.3]), np.array([30.0, 20.0, 10.0])
+    np.testing.assert_allclose(fuse_ranks(a, b, 0.0), [0.0, 0.5, 1.0])
+    np.testing.assert_allclose(fuse_ranks(a, b, 1.0), [1.0, 0.5, 0.0])
+    labels = labels_from_scores(np.array([0.0, 1.0, 1.05]), np.array([0, 1, 2]), np.array([1, 2, 0]), margin=0.1)
+    np.testing.assert_array_equal(labels, [1.0, 0.5, 0.0])  # 1 = second preferred, 0.5 within the margin
+
+
+def test_novelty_is_distance_from_random_states():
+    reference = np.zeros((50, 2)) + np.linspace(0, 1, 50)[:, None]  # random states on a short line
+    near = np.full((1, 3, 2), 0.5)
+    far = np.full((1, 3, 2), 10.0)
+    scores = novelty_scores(np.concatenate([near, far]), reference, k=3)
+    assert scores[1] > scores[0] and scores[0] < 0.1
+
+
+def test_registry_matches_the_config_schema():
+    assert set(registry.names()) == set(get_args(LabelMethod))
+    with pytest.raises(ValueError, match="unknown label method 'nope'"):
+        registry.get("nope")
+    for method in registry.METHODS.values():
+        assert callable(method.build())
