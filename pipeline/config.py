@@ -472,6 +472,7 @@ class CPARankConfig(RandomPriorConfig):
     prior_weight: float = Field(ge=0.0, le=1.0, description="rank-fusion weight of the random prior (0: transfer only)")
     margin: float = Field(ge=0.0, le=1.0, description="score differences within it are labelled 0.5")
     max_iter: int = Field(ge=1, le=100_000, description="outer GW iterations (the other solver knobs: cpa)")
+    epsilon: float = Field(gt=0.0, le=100.0, description="entropic regularisation of its GW problems")
     shared_features: tuple[SharedFeature, ...] = Field(description="cross-task linear cost on these descriptors; [] = none")
 
     @model_validator(mode="after")

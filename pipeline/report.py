@@ -79,7 +79,7 @@ def _paper_cell(paper_row: dict, column: str) -> str:
 
 def results_table(
     results: list[RunResult], cpa_accuracy: dict[str, float], paper: dict[str, Any],
-    not_applicable: dict[tuple[str, str], str] | None = None, cell_stats: dict[tuple[str, str], "CellStats"] | None = None,
+    not_applicable: dict[tuple[str, str], str] | None = None, cell_stats: dict[tuple[str, str], CellStats] | None = None,
 ) -> str:
     """Markdown table: one row per pair, each cell `ours (paper)`, success in percent, marked where
     its interval is disjoint from the control's; the average row's interval stratifies by pair."""

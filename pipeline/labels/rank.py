@@ -167,7 +167,7 @@ def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> Label
     batches = anchored_problems(target_count, knobs.batch_size, knobs.appearances, rng)
     anchor_index = np.stack([rng.choice(len(anchors), knobs.anchors_per_problem, replace=False) for _ in batches])
     value = source_win_rate(problems.prefs)
-    settings = GWSettings.from_config(cfg.cpa, max_iter=knobs.max_iter)
+    settings = GWSettings.from_config(cfg.cpa, max_iter=knobs.max_iter, epsilon=knobs.epsilon)
     cross = None
     if knobs.shared_features:
         cross = feature_cost(shared_features(problems.source, knobs.shared_features),
