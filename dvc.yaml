@@ -123,6 +123,8 @@ stages:
       - pipeline/envs
       - stages/labels.py
       - pipeline/labels
+      - pipeline/collect/__init__.py
+      - pipeline/collect/rollout.py   # random_prior / cpa_rank roll the target env out (label-free anchors)
     params:             # every method samples its pairs with cpa's K-means and batch settings
       - seed
       - cpa
@@ -523,8 +525,9 @@ stages:
       - stages/report.py
       - pipeline/report.py
       - pipeline/stats.py   # the bootstrap intervals, IQM, P(improvement), Spearman
-      - pipeline/labels/__init__.py
-      - pipeline/labels/registry.py  # each label method's kind (oracle, transfer, baseline)
+      - pipeline/labels       # the registry: each label method's kind and column name (it names every builder)
+      - pipeline/collect/__init__.py
+      - pipeline/collect/rollout.py
     params:
       - profile
       - sources

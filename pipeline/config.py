@@ -310,6 +310,7 @@ class IQLConfig(Section):
     eval_interval: int = Field(ge=1, le=100_000_000, description="steps between learning-curve evaluations")
     normalise_ground_truth: bool = Field(description="scale true rewards by episode_length / (max return - min return), as IQL")
     threads: int = Field(ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
+    compile: bool = Field(description="torch.compile the update step (inductor; CUDA graphs on CUDA); false = eager, no compile time")
     robomimic: IQLSuiteOverride = Field(description="applied for Robomimic targets (paper: 0.5, 0.1)")
 
     def for_task(self, task: str) -> "IQLConfig":
@@ -351,7 +352,7 @@ class IPLConfig(Section):
         """The IQL settings of the same networks: what the checkpoint records, so `load_policy` rebuilds it."""
         shared = {k: getattr(self, k) for k in IQLConfig.model_fields if k in type(self).model_fields}
         # IPL trains on no ground-truth reward and has no per-suite overrides: record both as off
-        return IQLConfig(**shared, normalise_ground_truth=False,
+        return IQLConfig(**shared, normalise_ground_truth=False, compile=False,  # IPL's own step is eager
                          robomimic=IQLSuiteOverride(temperature=None, dropout=None))
 
 

@@ -21,6 +21,7 @@ from tqdm import tqdm
 from pipeline.atomic import atomic_write_text
 from pipeline.config import EvalConfig
 from pipeline.envs.metaworld import MetaWorldEnv
+from pipeline.envs import make_env
 from pipeline.envs.robomimic import RobomimicEnv, is_robomimic_task
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]  # observations (S, M, d) -> actions (S, M, a)
@@ -46,13 +47,6 @@ class EvalResult:
             "mean_steps": [float(s) for s in self.steps.mean(axis=1)],
             "mean_return": [float(r) for r in self.returns.mean(axis=1)],
         }
-
-
-def make_env(task: str, seed: int, max_steps: int) -> MetaWorldEnv | RobomimicEnv:
-    """A Meta-World or a Robomimic (robosuite) env: both offer reset, step, obs_dim, action_dim, close."""
-    if is_robomimic_task(task):
-        return RobomimicEnv(task, seed=seed, max_steps=max_steps)
-    return MetaWorldEnv(task, seed=seed, max_steps=max_steps)
 
 
 class EnvPool:

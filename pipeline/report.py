@@ -30,9 +30,14 @@ METHOD_COLUMNS = {
     ("cpa", "pt", "iql"): "PT+CPA",
     ("cpa", "rpt", "iql"): "RPT+CPA",
     ("cpa", "none", "ipl"): "IPL+CPA",
+    ("cpa_rank", "pt", "iql"): "PT+CPA-rank",
+    ("cpa_rank", "rpt", "iql"): "RPT+CPA-rank",
+    ("random_prior", "pt", "iql"): "PT+RandPrior",
 }
+REWARD_NAMES = {"pt": "PT", "rpt": "RPT", "pt_semi": "PT+Semi", "none": "IPL"}
 CONTROL_COLUMN = "Control (no labels)"
-COLUMN_ORDER = ["PT", "PT+Semi", "IPL", "PT+Sim", "PT+CPA", "RPT+CPA", "IPL+CPA", CONTROL_COLUMN]
+COLUMN_ORDER = ["PT", "PT+Semi", "IPL", "PT+Sim", "PT+RandPrior", "PT+CPA", "RPT+CPA", "IPL+CPA", "PT+CPA-rank",
+                "RPT+CPA-rank", CONTROL_COLUMN]
 
 
 @dataclass(frozen=True)
@@ -61,7 +66,8 @@ class RunResult:
 
 
 def column_for(labels: str, reward: str, policy: str) -> str:
-    return METHOD_COLUMNS.get((labels, reward, policy), f"{reward.upper()}+{labels}/{policy}")
+    fallback = f"{REWARD_NAMES.get(reward, reward)}+{registry.get(labels).column}" if labels in registry.METHODS else f"{reward}+{labels}"
+    return METHOD_COLUMNS.get((labels, reward, policy), fallback)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

@@ -166,6 +166,7 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   eval_interval: 2000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
   threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
+  compile: true         # torch.compile the update step (inductor on CPU, CUDA graphs on CUDA); false = eager
   robomimic: {temperature: 0.5, dropout: 0.1}  # per-suite override for Robomimic targets (paper Table 4)
 
 ipl:                    # ipl@<run>: Inverse Preference Learning, IQL variant (no reward model); all seeds batched

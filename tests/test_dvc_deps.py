@@ -51,6 +51,9 @@ def _with_parents(name: str) -> list[str]:
     return [".".join(parts[:i]) for i in range(1, len(parts) + 1)]  # a.b.c runs a/__init__ and a/b/__init__
 
 
+LAZY_BUILDER = re.compile(r"(pipeline|stages)(\.\w+)+:\w+")
+
+
 def imported_modules(rel: str, root: Path = REPO) -> set[str]:
     """The project modules one file imports, anywhere in it (lazy imports included), as file paths."""
     tree = ast.parse((root / rel).read_text(), filename=rel)
@@ -67,6 +70,8 @@ def imported_modules(rel: str, root: Path = REPO) -> set[str]:
                 base = ".".join(anchor + ([base] if base else []))
             names.update(_with_parents(base))
             names.update(f"{base}.{alias.name}" for alias in node.names)  # `from pkg import submodule`
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and LAZY_BUILDER.fullmatch(node.value):
+            names.update(_with_parents(node.value.partition(":")[0]))  # the label registry's "module:function"
     return {f for f in map(lambda n: module_file(n, root), names) if f}
 
 

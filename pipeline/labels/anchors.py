@@ -28,7 +28,7 @@ ANCHOR_SEED_OFFSET = 7919
 def random_rollouts(task: str, episodes: int, episode_length: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``episodes`` uniform-random episodes of the target env: observations and actions (E, T, d|a)."""
     from pipeline.collect.rollout import random_policy, run_episode
-    from pipeline.evaluate import make_env
+    from pipeline.envs import make_env
 
     env = make_env(task, seed + ANCHOR_SEED_OFFSET, episode_length)
     rng = np.random.default_rng(seed + ANCHOR_SEED_OFFSET)

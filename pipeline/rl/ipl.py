@@ -117,8 +117,7 @@ class BatchedIPL(BatchedIQL):
         with torch.no_grad():
             adv_weight = torch.exp((target_q - self.value(obs).squeeze(-1)) * cfg.temperature).clamp(max=cfg.max_weight)
         actor_loss = self._mix(-adv_weight * self.log_prob(obs, act), split, cfg.policy_replay_weight)
-        self._step(self.actor_opt, actor_loss)
-        self.actor_sched.step()
+        self._step(self.actor_opt, actor_loss)  # its rate schedule lives in the optimiser
 
         with torch.no_grad():
             for tgt, src in zip(self.target_critic.parameters(), self.critic.parameters()):

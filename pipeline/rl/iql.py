@@ -9,6 +9,12 @@ Update order per step as there: value, actor, critic, target.
 Seed ``s`` owns its initialisation, dropout and minibatch streams, and the batched losses are sums
 of per-seed losses, so seed ``s`` of a batched run equals seed ``s`` trained alone up to
 floating-point reassociation (tests/test_iql.py).
+
+The update step is one function of tensors, with no host sync: gradients by ``torch.func``, Adam as
+tensor ops with its step count on the device (:class:`BatchedAdam`), dropout masks drawn before the
+step. ``cfg.compile`` runs it through ``torch.compile`` as one graph: inductor on CPU, CUDA graphs
+(``mode="reduce-overhead"``) on CUDA; compiled and eager agree to float tolerance
+(tests/test_iql_compile.py).
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 from torch import nn
+from torch.func import functional_call, grad_and_value
 from tqdm import tqdm
 
 from pipeline.config import IQLConfig
@@ -29,6 +36,7 @@ from pipeline.rl.nets import EnsembleMLP, repeat_members, seed_generators
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # IQL's policy bounds
 INIT_SALT, DROPOUT_SALT, BATCH_SALT = 11, 23, 37
+INDEX_CHUNK = 256  # minibatch indices drawn and sent to the device this many steps at a time
 
 
 @dataclass
@@ -83,11 +91,51 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
     return torch.where(diff > 0, expectile, 1 - expectile) * diff.square()
 
 
-def actor_rate_factor(cfg: IQLConfig, step: int) -> float:
-    """IQL's cosine decay of the actor's learning rate from 1 to 0 over ``cfg.steps``."""
-    if cfg.actor_schedule == "constant":
-        return 1.0
-    return 0.5 * (1 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))
+def actor_rate_factor(cfg: IQLConfig, step: torch.Tensor) -> torch.Tensor:
+    """IQL's cosine decay of the actor's learning rate from 1 to 0 over ``cfg.steps``, at ``step``
+    (updates done, a device scalar)."""
+    return 0.5 * (1 + torch.cos(math.pi * step.clamp(max=cfg.steps) / cfg.steps))
+
+
+class BatchedAdam:
+    """``torch.optim.Adam`` (no weight decay) over a model's few batched tensors, in tensor ops only:
+    the update count and the rate factor stay on the device, so a compiled step holds the whole
+    optimiser in its graph (fused into a few loops), with no host sync, and a CUDA graph replays it.
+    ``rate_factor(count)`` scales ``lr`` before each update (as LambdaLR does)."""
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: float,
+                 rate_factor: Callable[[torch.Tensor], torch.Tensor] | None = None,
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.params = list(params)
+        self.lr, self.rate_factor, (self.beta1, self.beta2), self.eps = lr, rate_factor, betas, eps
+        self.exp_avg = [torch.zeros_like(p) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
+        self.count = torch.zeros((), device=self.params[0].device)  # updates done
+
+    def state(self) -> list[torch.Tensor]:
+        """The tensors an update mutates besides the parameters."""
+        return [*self.exp_avg, *self.exp_avg_sq, self.count]
+
+    @torch.no_grad()
+    def apply(self, grads: Sequence[torch.Tensor]) -> None:
+        rate = self.lr if self.rate_factor is None else self.lr * self.rate_factor(self.count)
+        self.count += 1
+        torch._foreach_lerp_(self.exp_avg, list(grads), 1 - self.beta1)
+        torch._foreach_mul_(self.exp_avg_sq, self.beta2)
+        torch._foreach_addcmul_(self.exp_avg_sq, list(grads), list(grads), value=1 - self.beta2)
+        denom = torch._foreach_div(torch._foreach_sqrt(self.exp_avg_sq), torch.sqrt(1 - self.beta2**self.count))
+        torch._foreach_add_(denom, self.eps)
+        steps = torch._foreach_div(self.exp_avg, denom)
+        torch._foreach_mul_(steps, rate / (1 - self.beta1**self.count))
+        torch._foreach_sub_(self.params, steps)
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for p in self.params:
+            p.grad = None
+
+    def step(self) -> None:
+        """The torch.optim interface: one update from the parameters' ``.grad``."""
+        self.apply([p.grad for p in self.params])
 
 
 class BatchedIQL(nn.Module):
@@ -107,10 +155,21 @@ class BatchedIQL(nn.Module):
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.to(device)
         self._dropout = seed_generators(self.seeds, DROPOUT_SALT, device) if cfg.dropout > 0 else None
-        self.actor_opt = torch.optim.Adam([*self.actor.parameters(), self.log_std], lr=cfg.learning_rate)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.learning_rate)
-        self.value_opt = torch.optim.Adam(self.value.parameters(), lr=cfg.learning_rate)
-        self.actor_sched = torch.optim.lr_scheduler.LambdaLR(self.actor_opt, lambda step: actor_rate_factor(cfg, step))
+        schedule = None if cfg.actor_schedule == "constant" else (lambda count: actor_rate_factor(cfg, count))
+        self.actor_opt = BatchedAdam([*self.actor.parameters(), self.log_std], cfg.learning_rate, schedule)
+        self.critic_opt = BatchedAdam(self.critic.parameters(), cfg.learning_rate)
+        self.value_opt = BatchedAdam(self.value.parameters(), cfg.learning_rate)
+        self._update_step = self._compile(self._update_step) if cfg.compile else self._update_step
+
+    def _compile(self, step: Callable) -> Callable:
+        """One graph for the whole step: inductor on CPU; on CUDA also CUDA graphs, over tensors whose
+        address stays put (the parameters, the optimiser state)."""
+        cuda = torch.device(self.device).type == "cuda"
+        if cuda:
+            for opt in (self.actor_opt, self.critic_opt, self.value_opt):
+                for t in opt.state():
+                    torch._dynamo.mark_static_address(t)
+        return torch.compile(step, mode="reduce-overhead" if cuda else None, fullgraph=True, dynamic=False)
 
     @property
     def num_seeds(self) -> int:
@@ -121,40 +180,61 @@ class BatchedIQL(nn.Module):
         return q.view(self.num_seeds, 2, -1).min(dim=1).values
 
     def update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, mask: torch.Tensor, next_obs: torch.Tensor) -> dict[str, torch.Tensor]:
-        """One gradient step on a batch of shape ``(S, B, ...)``; returns per-seed losses ``(S,)``."""
-        cfg, n = self.cfg, self.num_seeds
-        with torch.no_grad():
-            target_q = self._min_target_q(obs, act)  # (S, B)
+        """One gradient step on a batch of shape ``(S, B, ...)``; returns per-seed losses ``(S,)``,
+        valid until the next call (a CUDA graph reuses its output memory)."""
+        masks = self.actor.dropout_masks(obs.shape[1], self._dropout) if self._dropout else None
+        if self.cfg.compile and obs.is_cuda:
+            torch.compiler.cudagraph_mark_step_begin()
+        return self._update_step(obs, act, rew, mask, next_obs, masks)
 
-        value_loss = expectile_loss(target_q - self.value(obs).squeeze(-1), cfg.expectile).mean(dim=1)
-        self._step(self.value_opt, value_loss)
-
+    def _update_step(self, obs, act, rew, mask, next_obs, dropout_masks) -> dict[str, torch.Tensor]:
+        cfg, n, batch = self.cfg, self.num_seeds, obs.shape[1]
+        obs_act = repeat_members(torch.cat([obs, act], -1), 2)
         with torch.no_grad():
-            value = self.value(obs).squeeze(-1)
+            target_q = self.target_critic(obs_act).view(n, 2, -1).min(dim=1).values  # (S, B)
+
+        grads, value_loss = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q)
+        self.value_opt.apply(list(grads.values()))
+
+        with torch.no_grad():  # the updated value, on s and s' in one pass
+            value, next_value = self.value(torch.cat([obs, next_obs], 1)).squeeze(-1).split(batch, dim=1)
             adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
-        actor_loss = -(adv_weight * self.log_prob(obs, act)).mean(dim=1)
-        self._step(self.actor_opt, actor_loss)
-        self.actor_sched.step()
+            target = rew + cfg.discount * mask * next_value
+        (grads, log_std_grad), actor_loss = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
+            self._params(self.actor), self.log_std, obs, act, adv_weight, dropout_masks)
+        self.actor_opt.apply([*grads.values(), log_std_grad])
+
+        grads, critic_loss = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
+        self.critic_opt.apply(list(grads.values()))
 
         with torch.no_grad():
-            target = rew + cfg.discount * mask * self.value(next_obs).squeeze(-1)
-        q = self.critic(repeat_members(torch.cat([obs, act], -1), 2)).view(n, 2, -1)
-        critic_loss = (q - target.unsqueeze(1)).square().mean(dim=2).sum(dim=1)
-        self._step(self.critic_opt, critic_loss)
+            torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
+        return {"value_loss": value_loss, "actor_loss": actor_loss, "critic_loss": critic_loss, "adv_weight": adv_weight.mean(1)}
 
-        with torch.no_grad():
-            for tgt, src in zip(self.target_critic.parameters(), self.critic.parameters()):
-                tgt.lerp_(src, cfg.tau)
-        return {"value_loss": value_loss.detach(), "actor_loss": actor_loss.detach(), "critic_loss": critic_loss.detach(), "adv_weight": adv_weight.mean(1)}
+    # Each loss returns (sum over seeds: its gradient is every seed's own, per-seed losses (S,)).
+    def _value_loss(self, params, obs, target_q):
+        value = functional_call(self.value, params, (obs,)).squeeze(-1)
+        return _summed(expectile_loss(target_q - value, self.cfg.expectile).mean(dim=1))
+
+    def _actor_loss(self, params, log_std, obs, act, adv_weight, dropout_masks):
+        mean = torch.tanh(functional_call(self.actor, params, (obs, dropout_masks)))
+        return _summed(-(adv_weight * gaussian_log_prob(mean, log_std, act)).mean(dim=1))
+
+    def _critic_loss(self, params, obs_act, target):
+        q = functional_call(self.critic, params, (obs_act,)).view(self.num_seeds, 2, -1)
+        return _summed((q - target.unsqueeze(1)).square().mean(dim=2).sum(dim=1))
+
+    @staticmethod
+    def _params(net: nn.Module) -> dict[str, torch.Tensor]:
+        return dict(net.named_parameters())
 
     def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Training-mode (dropout on) log-likelihood ``(S, B)`` of dataset actions under the actor."""
-        mean = torch.tanh(self.actor(obs, self._dropout))
-        std = self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX).exp()
-        return torch.distributions.Normal(mean, std).log_prob(act).sum(-1)
+        masks = self.actor.dropout_masks(obs.shape[1], self._dropout) if self._dropout else None
+        return gaussian_log_prob(torch.tanh(self.actor(obs, masks)), self.log_std, act)
 
     @staticmethod
-    def _step(opt: torch.optim.Optimizer, per_seed_loss: torch.Tensor) -> None:
+    def _step(opt: BatchedAdam, per_seed_loss: torch.Tensor) -> None:
         """Sum over seeds: each seed's gradient is that of its own loss alone."""
         opt.zero_grad(set_to_none=True)
         per_seed_loss.sum().backward()
@@ -166,6 +246,16 @@ class BatchedIQL(nn.Module):
         return torch.tanh(self.actor(obs))
 
 
+def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    """``log N(act; mean, exp(log_std))`` summed over action dimensions, log-std clamped to IQL's bounds."""
+    log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+    return (-0.5 * ((act - mean) * torch.exp(-log_std)).square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def _summed(per_seed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    return per_seed.sum(), per_seed.detach()
+
+
 class SeedBatcher:
     """Minibatch indices ``(S, B)``, each seed from its own stream."""
 
@@ -175,6 +265,11 @@ class SeedBatcher:
 
     def __call__(self) -> np.ndarray:
         return np.stack([rng.integers(0, self.size, self.batch) for rng in self.rngs])
+
+    def steps(self, count: int, device: str | torch.device) -> torch.Tensor:
+        """The next ``count`` steps' indices ``(count, S, B)``, sent to ``device`` in one copy (one
+        host sync per chunk, not per step); the same draws as ``count`` calls."""
+        return torch.as_tensor(np.stack([self() for _ in range(count)]), device=device)
 
 
 Evaluator = Callable[[BatchedIQL], np.ndarray]  # model -> success rate per seed (S,)
@@ -193,11 +288,14 @@ def train_iql(
     if data.rewards.shape[0] != model.num_seeds:
         raise ValueError(f"rewards hold {data.rewards.shape[0]} seeds, the model trains {model.num_seeds}")
     batcher = SeedBatcher(model.seeds, len(data), model.cfg.batch_size)
-    seed_rows = torch.arange(model.num_seeds, device=data.rewards.device).unsqueeze(1)
+    device = data.rewards.device
+    seed_rows = torch.arange(model.num_seeds, device=device).unsqueeze(1)
     curve: list[dict] = []
     bar = tqdm(range(1, steps + 1), desc=f"IQL x{model.num_seeds} seeds", unit="step", disable=not progress, mininterval=2)
     for step in bar:
-        idx = torch.as_tensor(batcher(), device=data.rewards.device)
+        if (step - 1) % INDEX_CHUNK == 0:
+            chunk = batcher.steps(min(INDEX_CHUNK, steps - step + 1), device)
+        idx = chunk[(step - 1) % INDEX_CHUNK]
         losses = model.update(data.observations[idx], data.actions[idx], data.rewards[seed_rows, idx], data.masks[idx], data.next_observations[idx])
         if evaluate is not None and eval_interval and (step % eval_interval == 0 or step == steps):
             success = evaluate(model)
@@ -212,7 +310,7 @@ def checkpoint(model: BatchedIQL, meta: dict) -> dict:
 
 
 def load_policy(ckpt: dict, device: str = "cpu") -> BatchedIQL:
-    cfg = IQLConfig.model_validate(_tuples(ckpt["cfg"]))
+    cfg = IQLConfig.model_validate({**_tuples(ckpt["cfg"]), "compile": False})  # inference is eager (and older checkpoints lack the key)
     model = BatchedIQL(cfg, ckpt["seeds"], ckpt["meta"]["obs_dim"], ckpt["meta"]["action_dim"], device)
     model.load_state_dict(ckpt["state"])
     return model.eval()

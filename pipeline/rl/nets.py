@@ -53,25 +53,29 @@ class EnsembleMLP(nn.Module):
                 for layer in self.layers:
                     layer.initialise_member(seed * self.copies + copy, gen)
 
-    def forward(self, x: torch.Tensor, dropout_generators: Sequence[torch.Generator] | None = None) -> torch.Tensor:
-        """``x``: ``(seeds * copies, B, in_dim)``; dropout only when generators are given (training)."""
+    def forward(self, x: torch.Tensor, dropout_masks: Sequence[torch.Tensor] | None = None) -> torch.Tensor:
+        """``x``: ``(seeds * copies, B, in_dim)``; ``dropout_masks`` (training only) from :meth:`dropout_masks`."""
         for i, layer in enumerate(self.layers):
             x = layer(x)
             if i < len(self.layers) - 1:
                 x = torch.relu(x)
-                if self.dropout > 0 and dropout_generators is not None:
-                    x = x * self._dropout_mask(x, dropout_generators)
+                if dropout_masks is not None:
+                    x = x * dropout_masks[i]
         return x
 
-    def _dropout_mask(self, x: torch.Tensor, generators: Sequence[torch.Generator]) -> torch.Tensor:
-        """Inverted dropout with one mask stream per seed (so masks do not depend on batch mates)."""
+    def dropout_masks(self, batch: int, generators: Sequence[torch.Generator]) -> list[torch.Tensor] | None:
+        """Inverted-dropout masks ``(members, batch, width)`` per hidden layer, one stream per seed (so
+        masks do not depend on batch mates), drawn before the forward pass so that a compiled step
+        takes them as inputs (a compiled graph cannot draw from a ``torch.Generator``)."""
+        if self.dropout == 0:
+            return None
         keep = 1.0 - self.dropout
-        per_member = x.shape[1:]
-        masks = [
-            torch.rand(per_member, generator=generators[m // self.copies], device=x.device) < keep
-            for m in range(x.shape[0])
+        device = self.layers[0].weight.device
+        return [
+            torch.stack([torch.rand((batch, layer.out_features), generator=generators[m // self.copies], device=device) < keep
+                         for m in range(layer.members)]).float() / keep
+            for layer in self.layers[:-1]
         ]
-        return torch.stack(masks).to(x.dtype) / keep
 
 
 def repeat_members(x: torch.Tensor, copies: int) -> torch.Tensor:
