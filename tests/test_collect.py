@@ -59,3 +59,26 @@ def test_scripted_target_is_graded_and_deterministic():
 def test_segments_never_cross_episodes():
     episode_id = np.repeat([0, 1, 2], [5, 3, 6])
     assert valid_segment_starts(episode_id, 4).tolist() == [0, 1, 8, 9, 10]
+
+
+def test_curriculum_target_grows_and_queries_recent_episodes(tmp_path):
+    """Random episodes first, then competence rising to the expert; queried segments come from the
+    last query_window episodes of each session and never cross episodes."""
+    from pipeline.collect.curriculum import RANDOM_LEVEL as CURRICULUM_RANDOM, collect_curriculum, competence_schedule
+
+    cfg = tiny_config(target={"collector": "curriculum", "num_segments": 24, "curriculum": {
+        "random_episodes": 1, "episodes": 4, "query_every": 2, "query_window": 2}}).target
+    np.testing.assert_allclose(competence_schedule(cfg.curriculum), [0.0, 1 / 3, 2 / 3, 1.0])
+    arrays, attrs = collect_curriculum("window-open", cfg, seed=0)
+    assert attrs["collector"] == "curriculum" and attrs["num_episodes"] == 5
+    levels = arrays["quality_level"][np.r_[0, np.flatnonzero(np.diff(arrays["episode_id"])) + 1]]
+    assert levels.tolist() == [CURRICULUM_RANDOM, 0, 1, 2, 3]
+    starts = arrays["segment_start"]
+    assert len(starts) == 24
+    assert np.isin(starts, valid_segment_starts(arrays["episode_id"], cfg.segment_length)).all()
+    first_session = starts[:12]  # sessions after expert episodes 2 and 4: episodes [1, 3) then [3, 5)
+    assert set(arrays["episode_id"][first_session]) <= {1, 2}
+    assert set(arrays["episode_id"][starts[12:]]) <= {3, 4}
+    again, _ = collect_curriculum("window-open", cfg, seed=0)
+    np.testing.assert_array_equal(again["segment_start"], starts)
+    read_store(write_store(tmp_path / "t.zarr", "target", arrays, attrs), "target")

@@ -187,19 +187,19 @@ class BatchedIQL(nn.Module):
             torch.compiler.cudagraph_mark_step_begin()
         return self._update_step(obs, act, rew, mask, next_obs, masks)
 
+    @torch.no_grad()  # torch.func.grad still differentiates; no autograd graph around the step
     def _update_step(self, obs, act, rew, mask, next_obs, dropout_masks) -> dict[str, torch.Tensor]:
         cfg, n, batch = self.cfg, self.num_seeds, obs.shape[1]
         obs_act = repeat_members(torch.cat([obs, act], -1), 2)
-        with torch.no_grad():
-            target_q = self.target_critic(obs_act).view(n, 2, -1).min(dim=1).values  # (S, B)
+        target_q = self.target_critic(obs_act).view(n, 2, -1).min(dim=1).values  # (S, B)
 
         grads, value_loss = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q)
         self.value_opt.apply(list(grads.values()))
 
-        with torch.no_grad():  # the updated value, on s and s' in one pass
-            value, next_value = self.value(torch.cat([obs, next_obs], 1)).squeeze(-1).split(batch, dim=1)
-            adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
-            target = rew + cfg.discount * mask * next_value
+        # the updated value, on s and s' in one pass
+        value, next_value = self.value(torch.cat([obs, next_obs], 1)).squeeze(-1).split(batch, dim=1)
+        adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
+        target = rew + cfg.discount * mask * next_value
         (grads, log_std_grad), actor_loss = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
             self._params(self.actor), self.log_std, obs, act, adv_weight, dropout_masks)
         self.actor_opt.apply([*grads.values(), log_std_grad])
@@ -207,8 +207,7 @@ class BatchedIQL(nn.Module):
         grads, critic_loss = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
         self.critic_opt.apply(list(grads.values()))
 
-        with torch.no_grad():
-            torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
+        torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
         return {"value_loss": value_loss, "actor_loss": actor_loss, "critic_loss": critic_loss, "adv_weight": adv_weight.mean(1)}
 
     # Each loss returns (sum over seeds: its gradient is every seed's own, per-seed losses (S,)).
