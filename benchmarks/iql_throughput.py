@@ -1,16 +1,25 @@
-"""IQL gradient steps/s for 1 seed vs S seeds batched, next to the machine's matmul throughput, and
-the peak memory of the policy stage. Writes reports/benchmarks/iql_throughput.json.
+"""IQL update throughput against this machine's GEMM rate, all in one process: seed-steps/s eager vs
+compiled (``iql.compile``) and 1 vs S batched seeds; the FLOPs of one seed-step counted from the layer
+shapes; the rate of the (batch x hidden) @ (hidden x hidden) GEMM, 256x256 at the params' sizes; and
+the fraction of that bound each variant reaches. Writes reports/benchmarks/iql_throughput.json.
 
-Usage: python benchmarks/iql_throughput.py [--seeds 5] [--steps 100] [--threads 1] [--stage-steps 200]
-Both IQL rates come from the same process, so ``seed_steps_ratio`` (batched seed-steps/s over lone
-steps/s) is a machine-independent measure of what batching the seeds buys. ``--stage-steps 0``
-skips the stage's memory measurement (it needs data/target/window-open.zarr).
+Usage: python benchmarks/iql_throughput.py [--seeds 5] [--steps 30] [--rounds 5] [--threads 1]
+                                           [--profile/--no-profile] [--stage-steps 0]
+
+On a shared machine absolute rates move with the load, so each of ``rounds`` rounds times the GEMM
+and every variant back to back, and each figure is the median over rounds (a fraction is taken
+within its round); compare ratios, not rates, across runs. The timed loop is ``train_iql`` itself
+(minibatch draws and gathers included). ``--profile`` adds a torch.profiler breakdown of the compiled
+S-seed step: the share of its time in GEMM calls, their own rate, and the largest other items.
+``--stage-steps N`` also runs `pearl policy` for N steps in a child process for its peak memory
+(needs data/target/window-open.zarr).
 """
 
 from __future__ import annotations
 
 import json
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -21,21 +30,12 @@ import torch
 import typer
 import yaml
 
-from pipeline.config import IQLConfig, resolve_device
+from pipeline.config import IQLConfig, load_config, resolve_device
 from pipeline.rl.iql import BatchedIQL, OfflineData, train_iql
 
 TARGET = Path("data/target/window-open.zarr")
-
-
-def matmul_gflops(device: str, size: int = 1024, reps: int = 20) -> float:
-    a = torch.randn(size, size, device=device)
-    a @ a
-    _sync(device)
-    start = time.perf_counter()
-    for _ in range(reps):
-        a @ a
-    _sync(device)
-    return 2 * size**3 * reps / (time.perf_counter() - start) / 1e9
+OBS_DIM, ACTION_DIM, DATASET_SIZE = 39, 4, 12_500  # Meta-World's shapes, the quick target store's size
+GEMM_NAMES = ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm")
 
 
 def _sync(device: str) -> None:
@@ -43,32 +43,96 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
+def gemm_gflops(m: int, k: int, n: int, device: str, seconds: float = 0.25) -> float:
+    """``(m x k) @ (k x n)`` into a preallocated output, repeated for about ``seconds``."""
+    a, b = torch.randn(m, k, device=device), torch.randn(k, n, device=device)
+    out = torch.empty(m, n, device=device)
+    torch.mm(a, b, out=out)
+    _sync(device)
+    reps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(20):
+            torch.mm(a, b, out=out)
+        reps += 20
+        _sync(device)
+    return 2 * m * k * n * reps / (time.perf_counter() - start) / 1e9
+
+
+def mlp_flops(dims: list[int]) -> int:
+    """Forward FLOPs per sample of an MLP (2 per multiply-add)."""
+    return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
+
+
+def flops_per_seed_step(cfg: IQLConfig, obs: int = OBS_DIM, act: int = ACTION_DIM) -> int:
+    """Dense-layer FLOPs of one seed's update, counted from the layer shapes: forward + backward (3x
+    the forward) of the actor, the twin critics and the value, plus the forwards without gradient:
+    the twin target critics, and the updated value on s and s'. (Backward counts the input gradient
+    of every layer, which the first layer does not need: the count is ~4% above the work done.)"""
+    hidden = list(cfg.hidden)
+    actor, critic, value = mlp_flops([obs, *hidden, act]), mlp_flops([obs + act, *hidden, 1]), mlp_flops([obs, *hidden, 1])
+    return cfg.batch_size * (3 * (actor + 2 * critic + value) + 2 * critic + 2 * value)
+
+
 def synthetic_data(seeds: int, n: int, device: str) -> OfflineData:
     """Throughput does not depend on the values: random transitions of Meta-World's shapes."""
     g = torch.Generator().manual_seed(0)
     rand = lambda *shape: torch.rand(*shape, generator=g).to(device)  # noqa: E731
-    return OfflineData(rand(n, 39), rand(n, 4) * 2 - 1, rand(n, 39), torch.ones(n, device=device), rand(seeds, n))
+    return OfflineData(rand(n, OBS_DIM), rand(n, ACTION_DIM) * 2 - 1, rand(n, OBS_DIM), torch.ones(n, device=device), rand(seeds, n))
 
 
-def flops_per_seed_step(batch: int = 256, hidden: int = 256, obs: int = 39, act: int = 4) -> float:
-    """Matmul FLOPs of one IQL update per seed (backward = 2x forward): target twin Q, value
-    fwd+bwd, value fwd, actor fwd+bwd, value on s', twin critic fwd+bwd."""
-    mlp = lambda d_in, d_out: 2 * (d_in * hidden + hidden * hidden + hidden * d_out)  # noqa: E731
-    per_sample = 2 * mlp(obs + act, 1) + 3 * mlp(obs, 1) + mlp(obs, 1) + 3 * mlp(obs, act) + mlp(obs, 1) + 3 * 2 * mlp(obs + act, 1)
-    return per_sample * batch
+class Variant:
+    """One batched model (``seeds`` seeds, eager or compiled) and its data; ``time(steps)`` in seconds.
+    ``first_step_s``: its first step, which compiles (cold: inductor's on-disk caches are bypassed)."""
+
+    def __init__(self, cfg: IQLConfig, seeds: int, compiled: bool, device: str):
+        from torch._inductor import config as inductor_config
+
+        self.cfg = cfg.model_copy(update={"compile": compiled})
+        self.seeds, self.device = seeds, device
+        self.model = BatchedIQL(self.cfg, list(range(seeds)), OBS_DIM, ACTION_DIM, device)
+        self.data = synthetic_data(seeds, DATASET_SIZE, device)
+        with inductor_config.patch({"force_disable_caches": True}):
+            self.first_step_s = self.time(1)
+        self.time(3)  # warm-up (CUDA graphs record on their first replays)
+
+    def time(self, steps: int) -> float:
+        _sync(self.device)
+        start = time.perf_counter()
+        train_iql(self.model, self.data, steps, progress=False)
+        _sync(self.device)
+        return time.perf_counter() - start
 
 
-def iql_rate(seeds: int, steps: int, device: str) -> float:
-    """Gradient steps/s (each step updates every seed) after a short warm-up."""
-    cfg = IQLConfig(steps=steps + 5)
-    model = BatchedIQL(cfg, list(range(seeds)), 39, 4, device)
-    data = synthetic_data(seeds, 12_500, device)
-    train_iql(model, data, 5, progress=False)
-    _sync(device)
-    start = time.perf_counter()
-    train_iql(model, data, steps, progress=False)
-    _sync(device)
-    return steps / (time.perf_counter() - start)
+def is_gemm(event_name: str) -> bool:
+    """A GEMM call: the aten op, or the shim a compiled step with a C++ wrapper calls it through."""
+    return event_name in GEMM_NAMES or (event_name.startswith("aoti_torch_") and event_name.endswith("mm_out"))
+
+
+def profile_step(cfg: IQLConfig, seeds: int, steps: int, flops: int, device: str) -> dict:
+    """Where the compiled step's time goes: the share in GEMM calls and their rate (on the counted
+    FLOPs), and the largest other items (inductor's kernels by name), per step. Its own model: the
+    kernels record themselves only when compiled so."""
+    from torch._inductor import config as inductor_config
+    from torch.profiler import ProfilerActivity, profile
+
+    torch._dynamo.reset()  # else the new model reuses the step compiled for the timed ones
+    with inductor_config.patch({"cpp.enable_kernel_profile": True}):
+        variant = Variant(cfg, seeds, True, device)
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        wall = variant.time(steps)
+    gemm_s, others = 0.0, {}
+    for event in prof.key_averages():
+        if is_gemm(event.key):
+            gemm_s += event.self_cpu_time_total / 1e6
+        else:
+            others[event.key] = others.get(event.key, 0.0) + event.self_cpu_time_total / 1e6
+    top = sorted(others.items(), key=lambda kv: -kv[1])[:8]
+    return {
+        "steps": steps, "step_ms": 1e3 * wall / steps,
+        "gemm_share_of_step": gemm_s / wall,
+        "gemm_calls_gflops_counted": steps * seeds * flops / gemm_s / 1e9,
+        "largest_other_items_ms_per_step": {name[-90:]: round(1e3 * sec / steps, 3) for name, sec in top},
+    }
 
 
 def stage_peak_memory(seeds: int, steps: int) -> dict:
@@ -91,35 +155,54 @@ def stage_peak_memory(seeds: int, steps: int) -> dict:
     return {"seeds": seeds, "steps": steps, "wall_s": wall, "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
 
 
-def main(seeds: int = 5, steps: int = 100, threads: int = 1, stage_steps: int = 200, device: str = "auto",
-         out: Path = Path("reports/benchmarks/iql_throughput.json")) -> None:
+def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, profile: bool = True, stage_steps: int = 0,
+         device: str = "auto", params: Path = Path("params.yaml"), out: Path = Path("reports/benchmarks/iql_throughput.json")) -> None:
     device = resolve_device(device)
     if threads:
         torch.set_num_threads(threads)
-    lone = iql_rate(1, steps, device)
-    batched = iql_rate(seeds, steps, device)
-    matmul = matmul_gflops(device)
-    model_gflops = batched * seeds * flops_per_seed_step() / 1e9
+    cfg = load_config(params).iql.model_copy(update={"steps": 10**6})  # the actor's rate schedule must not reach 0
+    flops = flops_per_seed_step(cfg)
+    gemm_shape = (cfg.batch_size, cfg.hidden[0], cfg.hidden[0])
+    variants = {f"{kind}_{n}_seed{'s' if n > 1 else ''}": Variant(cfg, n, kind == "compiled", device)
+                for n in (1, seeds) for kind in ("eager", "compiled")}
+    gemm, rates, fractions = [], {k: [] for k in variants}, {k: [] for k in variants}
+    for _ in range(rounds):  # the GEMM and every variant back to back, so that a fraction shares its round's load
+        gemm.append(gemm_gflops(*gemm_shape, device))
+        for name, v in variants.items():
+            rates[name].append(v.seeds * steps / v.time(steps))
+            fractions[name].append(rates[name][-1] * flops / 1e9 / gemm[-1])
+    median = lambda xs: statistics.median(xs)  # noqa: E731
+    seed_steps = {k: median(v) for k, v in rates.items()}
+    fraction = {k: median(v) for k, v in fractions.items()}
+    many = f"{seeds}_seeds"
     result = {
         "device": device if device == "cpu" else torch.cuda.get_device_name(),
+        "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
-        "matmul_1024_gflops": matmul,
-        "iql_gflops_batched": model_gflops,
-        "iql_fraction_of_matmul": model_gflops / matmul,
-        "batch_size": 256,
-        "hidden": [256, 256],
-        "steps_per_s_1_seed": lone,
-        f"steps_per_s_{seeds}_seeds": batched,
-        f"seed_steps_per_s_{seeds}_seeds": batched * seeds,
-        "seed_steps_ratio": batched * seeds / lone,
-        "peak_rss_mb_benchmark": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "rounds": rounds, "steps_per_round": steps,
+        "batch_size": cfg.batch_size, "hidden": list(cfg.hidden),
+        "flops_per_seed_step": flops,
+        "gemm_shape": list(gemm_shape),
+        "gemm_gflops": median(gemm),
+        "bound_seed_steps_per_s": median(gemm) * 1e9 / flops,
+        "seed_steps_per_s": seed_steps,
+        "gemm_fraction": fraction,
+        "gemm_fraction_1_seed": fraction["compiled_1_seed"],
+        f"gemm_fraction_{many}": fraction[f"compiled_{many}"],
+        "compile_speedup_1_seed": median([c / e for c, e in zip(rates["compiled_1_seed"], rates["eager_1_seed"])]),
+        f"compile_speedup_{many}": median([c / e for c, e in zip(rates[f"compiled_{many}"], rates[f"eager_{many}"])]),
+        f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
+        "first_step_s": {k: v.first_step_s for k, v in variants.items()},  # the compiled ones compile there
     }
+    if profile and device == "cpu":
+        result[f"profile_compiled_{many}"] = profile_step(cfg, seeds, steps, flops, device)
+    result["peak_rss_mb_benchmark"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if device == "cuda":
         result["peak_cuda_mb"] = torch.cuda.max_memory_allocated() / 2**20
     if stage_steps:
         result["policy_stage"] = stage_peak_memory(seeds, stage_steps)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2))
+    out.write_text(json.dumps(result, indent=2) + "\n")
     print(json.dumps(result, indent=2))
 
 

@@ -73,6 +73,7 @@ columns:
   - {labels: similarity, reward: pt, policy: iql, seeds: 5}     # PT+Sim
   - {labels: cpa, reward: pt, policy: iql, seeds: 5}            # PT+CPA
   - {labels: cpa, reward: rpt, policy: iql, seeds: 5}           # RPT+CPA
+  - {labels: cpa_rank, reward: rpt, policy: iql, seeds: 5}      # RPT+CPA-rank (ours)
 ipl_columns:
   - {labels: scripted, reward: none, policy: ipl, seeds: 5}     # IPL
   - {labels: cpa, reward: none, policy: ipl, seeds: 5}          # IPL+CPA

@@ -16,7 +16,7 @@ source:                 # source@<task>: the paper's M=4 trajectories of H=50 st
   expert_fraction: 0.5  # M/2 scripted expert, M/2 uniform random
 
 target:                 # target@<task>
-  collector: scripted   # scripted (fast mixture) | pebble (the paper's, see issue 3)
+  collector: curriculum # curriculum (a cheap PEBBLE-buffer stand-in, graded quality) | scripted (bimodal mixture) | pebble (the paper's)
   episode_length: 500   # Meta-World episodes are 500 steps
   segment_length: 50    # H of the candidate segments
   num_segments: 500     # candidate segments drawn uniformly for labelling
@@ -110,7 +110,7 @@ cpa:                    # Cross-task Preference Alignment; also the pair samplin
   max_failure_fraction: 0.5
 
 labels:                 # labels@<source>-<target>-<method>
-  methods: [scripted, similarity, cpa, cpa_fused]   # DVC matrix axis (also: noisy, mixed, few_shot_oracle)
+  methods: [scripted, similarity, cpa, cpa_fused, random_prior, cpa_rank]   # DVC matrix axis (also: noisy, mixed, few_shot_oracle)
   num_labels: 100       # labels per set
   num_labels_by_target: {}
   scripted: {}          # the oracle: ground-truth segment returns, 1 = second preferred, ties 0.5
@@ -146,7 +146,7 @@ labels:                 # labels@<source>-<target>-<method>
     max_iter: 20        # outer GW iterations (cpa.max_iter for CPA): all-pairs accuracy on faucet-close ->
                         # door-close was 0.814 at 200 and 0.815 at 20, at 2.6x less time
     epsilon: 0.1        # all-pairs accuracy on faucet-close -> window-open (curriculum): 0.735 at 0.05, 0.750 at 0.1, 5.8x faster
-    shared_features: [hand_object_distance, hand_object_min_distance]  # cross-task cost (Meta-World layout); [] = none
+    shared_features: [hand_object_distance, hand_object_min_distance]  # cross-task cost; Meta-World layout only (skipped, and counted 0 in the metrics, elsewhere)
 
 iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
   hidden: [256, 256]    # actor, critic, value
@@ -276,6 +276,7 @@ columns:                # IQL on a reward model's rewards
   - {labels: similarity, reward: pt, policy: iql, seeds: 2}  # PT+Sim
   - {labels: cpa, reward: pt, policy: iql, seeds: 2}         # PT+CPA
   - {labels: cpa, reward: rpt, policy: iql, seeds: 2}        # RPT+CPA
+  - {labels: cpa_rank, reward: rpt, policy: iql, seeds: 2}   # RPT+CPA-rank (ours)
 # IPL columns (IPL learns from the labels directly). Off in the quick profile: IPL costs ~2x an
 # IQL step here; the paper profile has IPL and IPL+CPA.
 ipl_columns: []

@@ -23,7 +23,12 @@ TINY = {
         "segment_length": 20,
         "num_segments": 30,
         "scripted": {"random_action_probs": [0.0, 0.3], "episodes_per_level": 1, "random_episodes": 1},
+        "curriculum": {"random_episodes": 1, "episodes": 4, "query_every": 2, "query_window": 2},
     },
+    "labels": {"random_prior": {"anchor_episodes": 2, "rollout_length": 60},
+               "cpa_rank": {"anchor_episodes": 2, "rollout_length": 60}},
+    # eager IQL: compiling costs ~20 s per model shape on this CPU; tests/test_iql_compile.py covers it
+    "iql": {"compile": False},
 }
 
 

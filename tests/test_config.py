@@ -201,7 +201,7 @@ def test_columns_cross_every_pair_and_skip_cross_suite_pairs():
 def test_changing_targets_needs_no_edit_of_the_cells():
     """`-S targets=[door-close]` on the quick profile: the columns follow, nothing names window-open."""
     cfg = parse_config(tiny_params(targets=["door-close"]))
-    assert list(cfg.cells()) == [f"faucet-close-door-close-{m}" for m in ("scripted-pt", "similarity-pt", "cpa-pt", "cpa-rpt")]
+    assert list(cfg.cells()) == [f"faucet-close-door-close-{m}" for m in ("scripted-pt", "similarity-pt", "cpa-pt", "cpa-rpt", "cpa_rank-rpt")]
 
 
 def test_extra_runs_add_cells_and_must_not_take_a_cells_name():
@@ -215,7 +215,7 @@ def test_extra_runs_add_cells_and_must_not_take_a_cells_name():
 
 
 @pytest.mark.parametrize("columns, ipl_columns, message", [
-    ([COLUMN, {**COLUMN, "labels": "oracle"}], [], "columns.1.labels = 'oracle' is not one of ['scripted', 'similarity', 'cpa', 'cpa_fused']"),
+    ([COLUMN, {**COLUMN, "labels": "oracle"}], [], "columns.1.labels = 'oracle' is not one of ['scripted', 'similarity', 'cpa', 'cpa_fused', 'random_prior', 'cpa_rank']"),
     ([{**COLUMN, "reward": "none", "policy": "ipl"}], [], "columns.0.policy = 'ipl': columns holds iql runs only"),
     ([COLUMN], [{**COLUMN, "policy": "ipl"}], "policy='ipl' with reward='rpt'"),
     ([COLUMN, {**COLUMN, "seeds": 3}], [], "columns.1 repeats columns.0: labels 'cpa', reward 'rpt'"),
@@ -232,7 +232,7 @@ def test_paper_profile_cells_are_table_1(repo_root):
     cells = cfg.cells()
     pairs = {(c.source, c.target) for c in cells.values()}
     assert len(pairs) == 10 and ("square-mh", "lift-mh") in pairs and ("square-mh", "window-open") not in pairs
-    assert sum(c.policy == "iql" for c in cells.values()) == 10 * 5 and sum(c.policy == "ipl" for c in cells.values()) == 10 * 2
+    assert sum(c.policy == "iql" for c in cells.values()) == 10 * 6 and sum(c.policy == "ipl" for c in cells.values()) == 10 * 2
     assert {"button-press-sweep-into-cpa-rpt", "square-mh-can-mh-scripted-pt_semi", "faucet-close-door-close-cpa-ipl"} <= set(cells)
 
 

@@ -44,6 +44,9 @@ def tiny_params(path: Path) -> None:
     params["source"]["segment_length"] = 20
     params["target"].update(episode_length=60, segment_length=20, num_segments=40)
     params["target"]["scripted"].update(episodes_per_level=1, random_episodes=1)
+    params["target"]["curriculum"].update(episodes=4, random_episodes=1, query_every=2, query_window=2)
+    for method in ("random_prior", "cpa_rank"):
+        params["labels"][method].update(anchor_episodes=2, rollout_length=60)
     path.write_text(yaml.safe_dump(params, sort_keys=False))
 
 

@@ -17,6 +17,9 @@ def tiny_profile(path) -> None:
     p["source"]["segment_length"] = 20
     p["target"].update(episode_length=60, segment_length=20, num_segments=40)
     p["target"]["scripted"].update(episodes_per_level=1, random_episodes=1)
+    p["target"]["curriculum"].update(episodes=4, random_episodes=1, query_every=2, query_window=2)
+    for method in ("random_prior", "cpa_rank"):
+        p["labels"][method].update(anchor_episodes=2, rollout_length=60)
     p["labels"]["num_labels"] = 12
     p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2)
     p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32)

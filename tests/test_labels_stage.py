@@ -28,7 +28,9 @@ def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("labels")
     params = load_params("params.yaml")
     params["source"].update(segment_length=20)
-    params["target"].update(episode_length=40, segment_length=20, num_segments=40)
+    params["target"].update(collector="scripted", episode_length=40, segment_length=20, num_segments=40)
+    for method in ("random_prior", "cpa_rank"):
+        params["labels"][method].update(anchor_episodes=2, rollout_length=40)
     params["target"]["scripted"].update(random_action_probs=[0.0, 0.3], episodes_per_level=2, random_episodes=2)
     params["labels"].update(num_labels=12)
     params["labels"]["mixed"].update(oracle_labels=4)
@@ -47,7 +49,7 @@ def run_labels(root, method, out_name, target="target.zarr", params="params.yaml
                   "--metrics", root / f"{out_name}.json", "--params", root / params)
 
 
-@pytest.mark.parametrize("method", ["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed"])
+@pytest.mark.parametrize("method", ["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed", "random_prior", "cpa_rank"])
 def test_every_method_writes_a_valid_label_set_and_metrics(tiny, method):
     result = run_labels(tiny, method, method)
     assert result.exit_code == 0, result.output

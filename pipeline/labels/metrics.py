@@ -40,6 +40,8 @@ def label_metrics(labels: LabelSet, source_task: str, target_task: str, method: 
         metrics["mean_solver_iterations"] = float(extra["problem_iterations"].mean())
     if "orientation_share" in labels.extra:
         metrics["orientation_share"] = float(labels.extra["orientation_share"][0])
+    if "shared_feature_count" in labels.extra:
+        metrics["shared_feature_count"] = int(labels.extra["shared_feature_count"][0])
     if "is_oracle" in labels.extra:
         metrics["oracle_labels"] = int(labels.extra["is_oracle"].sum())
     return metrics

@@ -90,6 +90,11 @@ SHARED_FEATURES = {  # per segment, in units every Meta-World task shares (metre
 }
 
 
+def metaworld_layout(problems: CPAProblemSet) -> bool:
+    """Both tasks have Meta-World's 39-dim observations (hand 0:3, object 4:7); Robomimic's differ."""
+    return problems.source.observations.shape[2] == problems.target.observations.shape[2] == 39
+
+
 def shared_features(segments: Segments, names: tuple[str, ...]) -> np.ndarray:
     """(K, F) descriptors comparable across Meta-World tasks (hand, object and action only)."""
     if names and segments.observations.shape[2] < OBJECT.stop:
@@ -169,9 +174,9 @@ def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> Label
     value = source_win_rate(problems.prefs)
     settings = GWSettings.from_config(cfg.cpa, max_iter=knobs.max_iter, epsilon=knobs.epsilon)
     cross = None
-    if knobs.shared_features:
-        cross = feature_cost(shared_features(problems.source, knobs.shared_features),
-                             shared_features(problems.target, knobs.shared_features))
+    names = knobs.shared_features if metaworld_layout(problems) else ()  # defined on Meta-World's layout only
+    if names:
+        cross = feature_cost(shared_features(problems.source, names), shared_features(problems.target, names))
         cross = cross / max(cross.max(), 1e-12)
     per_problem, plans = anchored_gw_scores(problems.source_features, value, problems.target_features,
                                             segment_features(anchors, cfg.cpa.normalise), batches, anchor_index,
@@ -182,4 +187,5 @@ def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> Label
         score = fuse_ranks(score, novelty, knobs.prior_weight)
     labels = _labelled(problems, cfg, count, score, knobs.margin)
     labels.extra["orientation_share"] = np.array([plan_orientation(problems, plans[:, :, : knobs.batch_size], batches)])
+    labels.extra["shared_feature_count"] = np.array([len(names)])  # 0 where the suite has no shared descriptors
     return labels

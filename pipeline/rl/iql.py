@@ -91,42 +91,58 @@ def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
     return torch.where(diff > 0, expectile, 1 - expectile) * diff.square()
 
 
-def actor_rate_factor(cfg: IQLConfig, step: torch.Tensor) -> torch.Tensor:
-    """IQL's cosine decay of the actor's learning rate from 1 to 0 over ``cfg.steps``, at ``step``
-    (updates done, a device scalar)."""
-    return 0.5 * (1 + torch.cos(math.pi * step.clamp(max=cfg.steps) / cfg.steps))
+def actor_rate_factor(cfg: IQLConfig, step: np.ndarray) -> np.ndarray:
+    """IQL's cosine decay of the actor's learning rate from 1 to 0 over ``cfg.steps``, after ``step`` updates."""
+    return 0.5 * (1 + np.cos(np.pi * np.minimum(step, cfg.steps) / cfg.steps))
+
+
+BIAS_HORIZON = 20_000  # past this many updates Adam's bias corrections (1 - 0.999^t) are 1 in float32
 
 
 class BatchedAdam:
-    """``torch.optim.Adam`` (no weight decay) over a model's few batched tensors, in tensor ops only:
-    the update count and the rate factor stay on the device, so a compiled step holds the whole
-    optimiser in its graph (fused into a few loops), with no host sync, and a CUDA graph replays it.
-    ``rate_factor(count)`` scales ``lr`` before each update (as LambdaLR does)."""
+    """``torch.optim.Adam`` (no weight decay) over a model's few batched tensors, with its update
+    count on the device, so that a compiled step holds the whole optimiser with no host sync and a
+    CUDA graph replays it. ``rate_factor(updates done)`` scales ``lr`` (as LambdaLR does).
 
-    def __init__(self, params: Sequence[torch.Tensor], lr: float,
-                 rate_factor: Callable[[torch.Tensor], torch.Tensor] | None = None,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+    Eager, the update is the kernel ``torch.optim.Adam(fused=True)`` runs; compiled, the same
+    formula in tensor ops, which inductor fuses into one loop per tensor. The per-update scalars
+    (rate, bias corrections) are looked up in a table: computed in the graph, inductor would inline
+    their ``pow``/``cos`` into every vector iteration of those loops (measured 2x slower)."""
+
+    def __init__(self, params: Sequence[torch.Tensor], lr: float, rate_factor: Callable[[np.ndarray], np.ndarray] | None = None,
+                 horizon: int = 0, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
         self.params = list(params)
-        self.lr, self.rate_factor, (self.beta1, self.beta2), self.eps = lr, rate_factor, betas, eps
+        (self.beta1, self.beta2), self.eps = betas, eps
+        device = self.params[0].device
         self.exp_avg = [torch.zeros_like(p) for p in self.params]
         self.exp_avg_sq = [torch.zeros_like(p) for p in self.params]
-        self.count = torch.zeros((), device=self.params[0].device)  # updates done
+        self.count = torch.zeros((), device=device)  # updates done (a float tensor, as torch.optim's step)
+        done = np.arange(max(horizon, BIAS_HORIZON) + 1)  # beyond the table: its last row (rate factor 0 past `horizon`)
+        rate = lr * (rate_factor(done) if rate_factor else np.ones(len(done)))
+        rows = np.stack([rate, 1 - self.beta1 ** (done + 1), np.sqrt(1 - self.beta2 ** (done + 1))], 1)
+        self.schedule = torch.tensor(rows, dtype=torch.float32, device=device)  # (rate, 1 - b1^t, sqrt(1 - b2^t))
 
-    def state(self) -> list[torch.Tensor]:
-        """The tensors an update mutates besides the parameters."""
-        return [*self.exp_avg, *self.exp_avg_sq, self.count]
+    def tensors(self) -> list[torch.Tensor]:
+        """The tensors an update reads or writes besides the parameters and gradients."""
+        return [*self.exp_avg, *self.exp_avg_sq, self.count, self.schedule]
 
     @torch.no_grad()
     def apply(self, grads: Sequence[torch.Tensor]) -> None:
-        rate = self.lr if self.rate_factor is None else self.lr * self.rate_factor(self.count)
+        grads = list(grads)
+        row = self.count.long().clamp(max=len(self.schedule) - 1).reshape(1)  # a gather, not a host int
+        rate, bias1, bias2_sqrt = self.schedule.index_select(0, row)[0].unbind()
         self.count += 1
-        torch._foreach_lerp_(self.exp_avg, list(grads), 1 - self.beta1)
+        if not torch.compiler.is_compiling():
+            torch._fused_adam_(self.params, grads, self.exp_avg, self.exp_avg_sq, [], [self.count] * len(grads), lr=rate,
+                               beta1=self.beta1, beta2=self.beta2, weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False)
+            return
+        torch._foreach_lerp_(self.exp_avg, grads, 1 - self.beta1)
         torch._foreach_mul_(self.exp_avg_sq, self.beta2)
-        torch._foreach_addcmul_(self.exp_avg_sq, list(grads), list(grads), value=1 - self.beta2)
-        denom = torch._foreach_div(torch._foreach_sqrt(self.exp_avg_sq), torch.sqrt(1 - self.beta2**self.count))
+        torch._foreach_addcmul_(self.exp_avg_sq, grads, grads, value=1 - self.beta2)
+        denom = torch._foreach_div(torch._foreach_sqrt(self.exp_avg_sq), bias2_sqrt)
         torch._foreach_add_(denom, self.eps)
         steps = torch._foreach_div(self.exp_avg, denom)
-        torch._foreach_mul_(steps, rate / (1 - self.beta1**self.count))
+        torch._foreach_mul_(steps, rate / bias1)
         torch._foreach_sub_(self.params, steps)
 
     def zero_grad(self, set_to_none: bool = True) -> None:
@@ -155,8 +171,8 @@ class BatchedIQL(nn.Module):
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         self.to(device)
         self._dropout = seed_generators(self.seeds, DROPOUT_SALT, device) if cfg.dropout > 0 else None
-        schedule = None if cfg.actor_schedule == "constant" else (lambda count: actor_rate_factor(cfg, count))
-        self.actor_opt = BatchedAdam([*self.actor.parameters(), self.log_std], cfg.learning_rate, schedule)
+        schedule = None if cfg.actor_schedule == "constant" else (lambda done: actor_rate_factor(cfg, done))
+        self.actor_opt = BatchedAdam([*self.actor.parameters(), self.log_std], cfg.learning_rate, schedule, cfg.steps)
         self.critic_opt = BatchedAdam(self.critic.parameters(), cfg.learning_rate)
         self.value_opt = BatchedAdam(self.value.parameters(), cfg.learning_rate)
         self._update_step = self._compile(self._update_step) if cfg.compile else self._update_step
@@ -167,9 +183,11 @@ class BatchedIQL(nn.Module):
         cuda = torch.device(self.device).type == "cuda"
         if cuda:
             for opt in (self.actor_opt, self.critic_opt, self.value_opt):
-                for t in opt.state():
+                for t in opt.tensors():
                     torch._dynamo.mark_static_address(t)
-        return torch.compile(step, mode="reduce-overhead" if cuda else None, fullgraph=True, dynamic=False)
+            return torch.compile(step, mode="reduce-overhead", fullgraph=True, dynamic=False)
+        # a C++ wrapper around the kernels: one-seed steps ran up to ~8% faster than with the Python one
+        return torch.compile(step, options={"cpp_wrapper": True}, fullgraph=True, dynamic=False)
 
     @property
     def num_seeds(self) -> int:
@@ -179,32 +197,37 @@ class BatchedIQL(nn.Module):
         q = self.target_critic(repeat_members(torch.cat([obs, act], -1), 2))
         return q.view(self.num_seeds, 2, -1).min(dim=1).values
 
-    def update(self, obs: torch.Tensor, act: torch.Tensor, rew: torch.Tensor, mask: torch.Tensor, next_obs: torch.Tensor) -> dict[str, torch.Tensor]:
-        """One gradient step on a batch of shape ``(S, B, ...)``; returns per-seed losses ``(S,)``,
-        valid until the next call (a CUDA graph reuses its output memory)."""
-        masks = self.actor.dropout_masks(obs.shape[1], self._dropout) if self._dropout else None
-        if self.cfg.compile and obs.is_cuda:
+    def update(self, data: OfflineData, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One gradient step on the transitions ``idx (S, B)`` of ``data`` (seed ``s`` on row ``s``);
+        returns per-seed losses ``(S,)``, valid until the next call (a CUDA graph reuses its memory)."""
+        masks = self.actor.dropout_masks(idx.shape[1], self._dropout) if self._dropout else None
+        if self.cfg.compile and idx.is_cuda:
+            for t in (data.observations, data.actions, data.rewards, data.masks, data.next_observations):
+                torch._dynamo.mark_static_address(t)  # the dataset stays put: no copy into the graph's inputs
             torch.compiler.cudagraph_mark_step_begin()
-        return self._update_step(obs, act, rew, mask, next_obs, masks)
+        return self._update_step(data.observations, data.actions, data.rewards, data.masks, data.next_observations, idx, masks)
 
     @torch.no_grad()  # torch.func.grad still differentiates; no autograd graph around the step
-    def _update_step(self, obs, act, rew, mask, next_obs, dropout_masks) -> dict[str, torch.Tensor]:
-        cfg, n, batch = self.cfg, self.num_seeds, obs.shape[1]
+    def _update_step(self, observations, actions, rewards, masks, next_observations, idx, dropout_masks) -> dict[str, torch.Tensor]:
+        cfg, n, batch = self.cfg, self.num_seeds, idx.shape[1]
+        # the minibatch gathers inside the step: compiled, they fuse into their consumers
+        obs, act, mask, next_obs = observations[idx], actions[idx], masks[idx], next_observations[idx]
+        rew = rewards.gather(1, idx)
         obs_act = repeat_members(torch.cat([obs, act], -1), 2)
         target_q = self.target_critic(obs_act).view(n, 2, -1).min(dim=1).values  # (S, B)
 
-        grads, value_loss = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q)
+        grads, (_, value_loss) = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q)
         self.value_opt.apply(list(grads.values()))
 
         # the updated value, on s and s' in one pass
         value, next_value = self.value(torch.cat([obs, next_obs], 1)).squeeze(-1).split(batch, dim=1)
         adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
         target = rew + cfg.discount * mask * next_value
-        (grads, log_std_grad), actor_loss = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
+        (grads, log_std_grad), (_, actor_loss) = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
             self._params(self.actor), self.log_std, obs, act, adv_weight, dropout_masks)
         self.actor_opt.apply([*grads.values(), log_std_grad])
 
-        grads, critic_loss = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
+        grads, (_, critic_loss) = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
         self.critic_opt.apply(list(grads.values()))
 
         torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
@@ -288,14 +311,12 @@ def train_iql(
         raise ValueError(f"rewards hold {data.rewards.shape[0]} seeds, the model trains {model.num_seeds}")
     batcher = SeedBatcher(model.seeds, len(data), model.cfg.batch_size)
     device = data.rewards.device
-    seed_rows = torch.arange(model.num_seeds, device=device).unsqueeze(1)
     curve: list[dict] = []
     bar = tqdm(range(1, steps + 1), desc=f"IQL x{model.num_seeds} seeds", unit="step", disable=not progress, mininterval=2)
     for step in bar:
         if (step - 1) % INDEX_CHUNK == 0:
             chunk = batcher.steps(min(INDEX_CHUNK, steps - step + 1), device)
-        idx = chunk[(step - 1) % INDEX_CHUNK]
-        losses = model.update(data.observations[idx], data.actions[idx], data.rewards[seed_rows, idx], data.masks[idx], data.next_observations[idx])
+        losses = model.update(data, chunk[(step - 1) % INDEX_CHUNK])
         if evaluate is not None and eval_interval and (step % eval_interval == 0 or step == steps):
             success = evaluate(model)
             curve.append({"step": step, "success": [float(x) for x in success], **{k: v.tolist() for k, v in losses.items()}})

@@ -34,7 +34,8 @@ class EnsembleLinear(nn.Module):
                 param[member].copy_((values * 2 - 1) * bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+        # bmm + add, not baddbmm: compiled, the bias joins the ReLU's loop instead of a copy into the output
+        return torch.bmm(x, self.weight) + self.bias
 
 
 class EnsembleMLP(nn.Module):
