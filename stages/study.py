@@ -168,6 +168,7 @@ def label_accuracy(
                                       "overridden labels.<METHOD> knobs, reported as row NAME (repeatable)"),
     data_dir: Path = typer.Option(Path("data/label-accuracy"), help="cache of the collected stores (delete after a collector change)"),
     out: Path = typer.Option(Path("reports/studies/label-accuracy"), help="writes <out>.md and <out>.json"),
+    append: bool = typer.Option(False, help="keep the rows of an existing <out>.json, replacing those measured again"),
     params: Path = PARAMS_OPTION,
 ) -> None:
     """Label accuracy of every paper pair x method x seed x data recipe (no training; params: the rest)."""
@@ -197,6 +198,8 @@ def label_accuracy(
         rows = run_harness(load_params(params), plan, lambda r: typer.echo(
             f"{r['data']} seed {r['seed']} {r['source']}->{r['target']} {r['method']}: "
             f"accuracy {r['accuracy'] if r['accuracy'] is None else round(r['accuracy'], 3)}, {r['seconds']:.1f} s"))
+        if append and out.with_suffix(".json").is_file():
+            rows = merge_rows(json.loads(out.with_suffix(".json").read_text())["rows"], rows)
         out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out.with_suffix(".json"), json.dumps({"default_method": DEFAULT_ALIGNER, "rows": rows}, indent=1) + "\n")
         atomic_write_text(out.with_suffix(".md"), markdown(rows, DEFAULT_ALIGNER))
@@ -216,3 +219,11 @@ def _variant(text: str) -> tuple[str, str, dict]:
         key, _, value = item.partition("=")
         overrides[key] = yaml.safe_load(value)
     return name, method, overrides
+
+
+def merge_rows(old: list[dict], new: list[dict]) -> list[dict]:
+    """Old rows not measured again, then the new ones (a row is keyed by data, pair, method, seed)."""
+    def key(row: dict) -> tuple:
+        return row["data"], row["source"], row["target"], row["method"], row["seed"]
+    fresh = {key(r) for r in new}
+    return [r for r in old if key(r) not in fresh] + new

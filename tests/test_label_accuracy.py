@@ -1,0 +1,40 @@
+"""The label-accuracy harness end to end on a tiny profile: real stores, real label methods."""
+
+from __future__ import annotations
+
+import json
+
+import yaml
+from typer.testing import CliRunner
+
+from stages.cli import app
+from tests.conftest import tiny_params
+
+
+def test_harness_writes_rows_for_every_pair_method_and_seed_and_appends(tmp_path):
+    params = tiny_params(labels={"num_labels": 12})
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    out = tmp_path / "report" / "label-accuracy"
+    args = ["study", "label-accuracy", "--pair", "faucet-close:window-open", "--methods", "scripted,cpa",
+            "--seeds", "0", "--recipes", "scripted", "--data-dir", str(tmp_path / "data"), "--out", str(out),
+            "--params", str(tmp_path / "params.yaml")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["default_method"] == "cpa_rank"
+    rows = {(r["method"], r["seed"]): r for r in report["rows"]}
+    assert set(rows) == {("scripted", 0), ("cpa", 0)}
+    assert rows[("scripted", 0)]["accuracy"] == 1.0 and rows[("scripted", 0)]["data"] == "scripted"
+    assert 0.0 <= rows[("cpa", 0)]["orientation_share"] <= 1.0 and rows[("cpa", 0)]["num_labels"] == 12
+    assert "faucet-close->window-open" in out.with_suffix(".md").read_text()
+    # a second run appends a variant and reuses the cached stores
+    again = CliRunner().invoke(app, args[:4] + ["--methods", "cpa", "--variant", "cpa_eps=cpa_fused:alpha=0.9",
+                                                  "--append"] + args[6:])
+    assert again.exit_code == 0, again.output
+    methods = sorted(r["method"] for r in json.loads(out.with_suffix(".json").read_text())["rows"])
+    assert methods == ["cpa", "cpa_eps", "scripted"]
+
+
+def test_harness_rejects_an_unknown_method(tmp_path):
+    result = CliRunner().invoke(app, ["study", "label-accuracy", "--methods", "magic", "--out", str(tmp_path / "x")])
+    assert result.exit_code == 2 and "unknown label method 'magic'" in result.output
