@@ -179,11 +179,24 @@ class TargetConfig(Section):
         s = self.scripted  # Meta-World episodes never end early: every one has episode_length steps
         episodes = len(s.random_action_probs) * s.episodes_per_level + s.random_episodes
         windows = episodes * (self.episode_length - self.segment_length + 1)
+        if self.collector == "curriculum":
+            self._curriculum_sessions_fit()
         if self.collector == "scripted" and self.num_segments > windows:
             raise ValueError(f"num_segments={self.num_segments} exceeds the {windows} distinct {self.segment_length}-step "
                              f"windows of the scripted dataset ({episodes} episodes of {self.episode_length} steps); "
                              "lower it or collect more episodes")
         return self
+
+    def _curriculum_sessions_fit(self) -> None:
+        """Each feedback session draws its segments without repeats from the last query_window episodes."""
+        c = self.curriculum
+        sessions = max(1, len(range(c.random_episodes + c.query_every, c.random_episodes + c.episodes + 1, c.query_every)))
+        per_session = -(-self.num_segments // (2 * sessions)) * 2
+        windows = min(c.query_window, c.random_episodes + c.query_every) * (self.episode_length - self.segment_length + 1)
+        if per_session > windows:
+            raise ValueError(f"num_segments={self.num_segments} needs {per_session} segments per session ({sessions} "
+                             f"sessions), but the first session's {c.query_window}-episode window holds {windows} distinct "
+                             f"{self.segment_length}-step windows; lower it or raise curriculum.query_window/query_every")
 
 
 class RobomimicConfig(Section):

@@ -207,8 +207,11 @@ CASES = {
         lambda tiny, tmp: labels_cmd(tiny, tmp, write_params(tmp / "p.yaml", labels={"num_labels_by_target": {"door-close": 50}})),
         ("labels.num_labels_by_target.door-close", "targets")),
     "target.num_segments above the distinct windows": Case(
-        lambda tiny, tmp: target_cmd(tmp, write_params(tmp / "p.yaml", target={"num_segments": 500})),
+        lambda tiny, tmp: target_cmd(tmp, write_params(tmp / "p.yaml", target={"collector": "scripted", "num_segments": 500})),
         ("num_segments=500", "123 distinct 20-step windows")),
+    "target.num_segments above a curriculum session's windows": Case(
+        lambda tiny, tmp: target_cmd(tmp, write_params(tmp / "p.yaml", target={"collector": "curriculum", "num_segments": 500})),
+        ("num_segments=500", "250 segments per session", "82 distinct 20-step windows")),
     # ---- labels stage
     "labels.num_labels above the distinct pairs": Case(
         lambda tiny, tmp: labels_cmd(tiny, tmp, write_params(tmp / "p.yaml", labels={"num_labels": 1000})),

@@ -71,7 +71,7 @@ def query_segments(episode_id: np.ndarray, cfg, target_cfg, rng: np.random.Gener
     queried: list[np.ndarray] = []
     for end in sessions:  # episodes [end - window, end) are the recent ones at this session
         recent = starts[(episode_id[starts] < end) & (episode_id[starts] >= end - cfg.query_window)]
-        queried.append(rng.choice(recent, per_session, replace=len(recent) < per_session))
+        queried.append(rng.choice(recent, per_session, replace=False))  # enough: checked by the config
     return np.concatenate(queried)[:wanted].astype(np.int64)
 
 
