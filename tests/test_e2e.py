@@ -39,7 +39,7 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     run(["dvc", "repro"], repo)
 
     iql_cells = {name: c for name, c in cfg.cells().items() if c.policy == "iql"}
-    assert len(iql_cells) == len(cfg.columns) == 4
+    assert len(iql_cells) == len(cfg.columns) == 5  # PT, PT+Sim, PT+CPA, RPT+CPA, RPT+CPA-rank
     for name in iql_cells:
         assert (repo / f"data/rewards/{name}/rewards.zarr").is_dir()
         assert (repo / f"data/policies/{name}/policy.pt").is_file()
