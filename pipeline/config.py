@@ -158,6 +158,12 @@ class CurriculumTargetConfig(Section):
     query_every: int = Field(ge=1, le=100_000, description="episodes between feedback sessions")
     query_window: int = Field(ge=1, le=100_000, description="a session queries the last N episodes")
 
+    def session_ends(self) -> list[int]:
+        """Episode index at which each feedback session runs (it queries the episodes before it)."""
+        first = self.random_episodes + self.query_every
+        return list(range(first, self.random_episodes + self.episodes + 1, self.query_every)) or [
+            self.random_episodes + self.episodes]
+
 
 class TargetConfig(Section):
     """Target offline dataset and its candidate segment set."""
@@ -190,7 +196,7 @@ class TargetConfig(Section):
     def _curriculum_sessions_fit(self) -> None:
         """Each feedback session draws its segments without repeats from the last query_window episodes."""
         c = self.curriculum
-        sessions = max(1, len(range(c.random_episodes + c.query_every, c.random_episodes + c.episodes + 1, c.query_every)))
+        sessions = len(c.session_ends())
         per_session = -(-self.num_segments // (2 * sessions)) * 2
         windows = min(c.query_window, c.random_episodes + c.query_every) * (self.episode_length - self.segment_length + 1)
         if per_session > windows:
@@ -396,8 +402,10 @@ class VideoConfig(Section):
 
 CostName = Literal["euclidean", "cosine"]
 ActionFeature = Literal["magnitude", "smoothness", "autocorrelation", "spread"]
-LabelMethod = Literal["scripted", "similarity", "cpa", "cpa_fused", "noisy", "mixed", "few_shot_oracle", "random_prior",
-                      "cpa_rank"]  # pipeline.labels.registry lists them; tests/test_labels_registry.py keeps the two equal
+# the registered methods (pipeline/labels/registry.py), spelled out: importing the registry here would put
+# every label builder in every stage's dependency closure; tests/test_labels_rank.py keeps the two equal
+LabelMethod = Literal["scripted", "noisy", "similarity", "cpa", "cpa_fused", "mixed", "few_shot_oracle", "random_prior",
+                      "cpa_rank"]
 
 
 class CPAConfig(Section):

@@ -49,12 +49,7 @@ def recipe_config(params: dict[str, Any], recipe: str, seed: int, plan: HarnessP
     data["labels"]["num_labels_by_target"] = {}
     if recipe in ("scripted", "curriculum"):
         data["target"]["collector"] = recipe
-    for key in ("runs", "ipl_runs"):
-        if key in data:
-            data[key] = {}
-    for key in ("columns", "ipl_columns"):
-        if key in data:
-            data[key] = type(data[key])()
+    data.update(runs={}, ipl_runs={}, columns=[], ipl_columns=[])  # labels only: no table cells
     return parse_config(data, origin=f"label-accuracy ({recipe}, seed {seed})")
 
 

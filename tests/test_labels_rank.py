@@ -99,8 +99,8 @@ def test_novelty_is_distance_from_random_states():
     assert scores[1] > scores[0] and scores[0] < 0.1
 
 
-def test_registry_matches_the_config_schema():
-    assert set(registry.names()) == set(get_args(LabelMethod))
+def test_registry_names_the_config_schema_and_builds_every_method():
+    assert get_args(LabelMethod) == registry.names()
     with pytest.raises(ValueError, match="unknown label method 'nope'"):
         registry.get("nope")
     for method in registry.METHODS.values():

@@ -61,10 +61,7 @@ def collect_curriculum(task: str, target_cfg, seed: int) -> tuple[dict[str, np.n
 
 def query_segments(episode_id: np.ndarray, cfg, target_cfg, rng: np.random.Generator) -> np.ndarray:
     """Segment starts of the feedback sessions, in query order (pair p = segments 2p, 2p+1)."""
-    first_expert = cfg.random_episodes
-    sessions = list(range(first_expert + cfg.query_every, first_expert + cfg.episodes + 1, cfg.query_every))
-    if not sessions:
-        sessions = [first_expert + cfg.episodes]
+    sessions = cfg.session_ends()
     starts = valid_segment_starts(episode_id, target_cfg.segment_length)
     wanted = target_cfg.num_segments
     per_session = -(-wanted // (2 * len(sessions))) * 2

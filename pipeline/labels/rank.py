@@ -30,10 +30,9 @@ import numpy as np
 from scipy.stats import rankdata
 
 from pipeline.labels.anchors import anchor_segments, labels_from_scores, novelty_scores, random_rollouts
-from pipeline.labels.cpa import pairwise_cost
 from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
-from pipeline.labels.pairs import (CPAProblemSet, LabelSet, Segments, assemble, batches_needed, plan_orientation,
-                                   segment_features)
+from pipeline.labels.pairs import (CPAProblemSet, LabelSet, Segments, assemble, batches_needed, pairwise_cost,
+                                   plan_orientation, segment_features)
 
 if TYPE_CHECKING:
     from pipeline.config import Config
