@@ -62,6 +62,7 @@ def test_render_tests_skip_with_the_reason_when_osmesa_is_missing(repo_root):
     render_tests = ["tests/test_evaluate.py::test_video_gif", "tests/test_video_robomimic.py::test_lift_video_frames_and_gif",
                     "tests/test_video_robomimic.py::test_render_is_lazy_and_names_cameras"]
     env = {**os.environ, "PEARL_OSMESA_LIB": "no-such-osmesa-library", "MUJOCO_GL": "osmesa"}
+    env.pop("PYOPENGL_PLATFORM", None)  # an earlier in-process robosuite import may have set it to egl
     result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", *render_tests],
                             cwd=repo_root, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
