@@ -165,7 +165,8 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   batch_size: 256
   eval_interval: 2000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
-  threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
+  threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time, and 2 threads ran the compiled
+                        # 5-seed step 1.8x faster than 1 here (313 vs 173 seed-steps/s); use 1 when other jobs share the cores
   compile: true         # torch.compile the update step (inductor on CPU, CUDA graphs on CUDA); false = eager
   robomimic: {temperature: 0.5, dropout: 0.1}  # per-suite override for Robomimic targets (paper Table 4)
 
@@ -243,7 +244,7 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
   unlabeled_batch: 256
 
 control:                # control@<target>: IQL on a constant reward, the no-preference baseline
-  seeds: 2
+  seeds: 5
 
 similarity:             # similarity: task similarity of every source x target pair (paper App. F.1, `pearl similarity`)
   max_transitions: 5000  # (s, a, s') transitions subsampled per task
@@ -272,11 +273,11 @@ similarity:             # similarity: task similarity of every source x target p
 # column's index. Cross-suite pairs (Meta-World x Robomimic) are no cell: their stages only write
 # "not applicable" records. The label-free control runs once per target as control@<target>.
 columns:                # IQL on a reward model's rewards
-  - {labels: scripted, reward: pt, policy: iql, seeds: 2}    # PT (oracle labels)
-  - {labels: similarity, reward: pt, policy: iql, seeds: 2}  # PT+Sim
-  - {labels: cpa, reward: pt, policy: iql, seeds: 2}         # PT+CPA
-  - {labels: cpa, reward: rpt, policy: iql, seeds: 2}        # RPT+CPA
-  - {labels: cpa_rank, reward: rpt, policy: iql, seeds: 2}   # RPT+CPA-rank (ours)
+  - {labels: scripted, reward: pt, policy: iql, seeds: 5}    # PT (oracle labels)
+  - {labels: similarity, reward: pt, policy: iql, seeds: 5}  # PT+Sim
+  - {labels: cpa, reward: pt, policy: iql, seeds: 5}         # PT+CPA
+  - {labels: cpa, reward: rpt, policy: iql, seeds: 5}        # RPT+CPA
+  - {labels: cpa_rank, reward: rpt, policy: iql, seeds: 5}   # RPT+CPA-rank (ours)
 # IPL columns (IPL learns from the labels directly). Off in the quick profile: IPL costs ~2x an
 # IQL step here; the paper profile has IPL and IPL+CPA.
 ipl_columns: []

@@ -51,9 +51,6 @@ pt:                     # paper Table 3
   relabel_batch: 1024
   threads: 0            # torch CPU threads (0 = all)
 
-control:
-  seeds: 5
-
 similarity:
   max_transitions: 100000  # (s, a, s') transitions subsampled per task
   rbm:

@@ -27,8 +27,10 @@ TINY = {
     },
     "labels": {"random_prior": {"anchor_episodes": 2, "rollout_length": 60},
                "cpa_rank": {"anchor_episodes": 2, "rollout_length": 60}},
-    # eager IQL: compiling costs ~20 s per model shape on this CPU; tests/test_iql_compile.py covers it
-    "iql": {"compile": False},
+    # eager IQL: compiling costs ~20 s per model shape on this CPU; tests/test_iql_compile.py covers it;
+    # one thread (the stages' subprocesses too), and 2 seeds per cell keep the suite's time
+    "iql": {"compile": False, "threads": 1},
+    "control": {"seeds": 2},
 }
 
 
@@ -45,7 +47,9 @@ def _quick_params() -> dict[str, Any]:
 def tiny_params(**overrides) -> dict[str, Any]:
     """The quick profile with TINY and then ``overrides`` deep-merged in (the profiles' merge rule:
     sections merge key by key, lists and name-keyed maps such as ``runs`` replace whole)."""
-    return merge_params(merge_params(_quick_params(), TINY), overrides)
+    quick = _quick_params()
+    columns = [{**column, "seeds": 2} for column in quick["columns"]]
+    return merge_params(merge_params(quick, {**TINY, "columns": columns}), overrides)
 
 
 def tiny_config(**overrides) -> Config:

@@ -231,7 +231,9 @@ class BatchedIQL(nn.Module):
         self.critic_opt.apply(list(grads.values()))
 
         torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
-        return {"value_loss": value_loss, "actor_loss": actor_loss, "critic_loss": critic_loss, "adv_weight": adv_weight.mean(1)}
+        # the weights' spread says whether IQL has left behaviour cloning (all weights ~1) yet
+        return {"value_loss": value_loss, "actor_loss": actor_loss, "critic_loss": critic_loss, "adv_weight": adv_weight.mean(1),
+                "adv_weight_std": adv_weight.std(1), "adv_weight_clipped": (adv_weight >= cfg.max_weight).float().mean(1)}
 
     # Each loss returns (sum over seeds: its gradient is every seed's own, per-seed losses (S,)).
     def _value_loss(self, params, obs, target_q):
