@@ -33,6 +33,7 @@ target:                 # target@<task>
     episodes: 60        # the expert with competence rising linearly start -> final (1 - random-action prob.)
     start_competence: 0.0
     final_competence: 1.0
+    ramp_fraction: 1.0  # competence ramps over this share of the episodes, then plateaus at final_competence
     random_hold: 10
     action_noise_std: 0.1
     query_every: 5      # a feedback session every 5 episodes (PEBBLE: every 10 at 120k steps)

@@ -153,6 +153,7 @@ class CurriculumTargetConfig(Section):
     episodes: int = Field(ge=1, le=100_000, description="episodes of the growing policy")
     start_competence: float = Field(ge=0.0, le=1.0)
     final_competence: float = Field(ge=0.0, le=1.0)
+    ramp_fraction: float = Field(gt=0.0, le=1.0, description="share of the episodes over which competence ramps up; the rest plateau")
     random_hold: int = Field(ge=1, le=500, description="steps a random action is held")
     action_noise_std: float = Field(ge=0.0, le=10.0, description="Gaussian noise on expert actions")
     query_every: int = Field(ge=1, le=100_000, description="episodes between feedback sessions")

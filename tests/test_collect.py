@@ -61,6 +61,17 @@ def test_segments_never_cross_episodes():
     assert valid_segment_starts(episode_id, 4).tolist() == [0, 1, 8, 9, 10]
 
 
+def test_curriculum_competence_ramps_then_plateaus():
+    from pipeline.collect.curriculum import competence_schedule
+
+    curriculum = tiny_config().target.curriculum
+    linear = competence_schedule(curriculum.model_copy(update={"episodes": 5, "ramp_fraction": 1.0}))
+    np.testing.assert_allclose(linear, np.linspace(curriculum.start_competence, curriculum.final_competence, 5))
+    half = competence_schedule(curriculum.model_copy(update={"episodes": 6, "start_competence": 0.0,
+                                                             "final_competence": 0.9, "ramp_fraction": 0.5}))
+    np.testing.assert_allclose(half, [0.0, 0.45, 0.9, 0.9, 0.9, 0.9])
+
+
 def test_curriculum_target_grows_and_queries_recent_episodes(tmp_path):
     """Random episodes first, then competence rising to the expert; queried segments come from the
     last query_window episodes of each session and never cross episodes."""

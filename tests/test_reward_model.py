@@ -120,6 +120,26 @@ def test_relabel_uses_the_previous_window_of_the_same_episode():
                 assert abs(cut.item() - expected.item()) < 1e-5
 
 
+@pytest.mark.parametrize("head", ["pt", "rpt"])
+def test_relabel_of_every_step_matches_the_full_window_model_with_two_blocks(head):
+    """The last-token shortcut of later windows gives what the whole window gives at its last step,
+    for both heads, with 2 blocks (only the last block is cut short)."""
+    pt, rpt, _ = configs({"embed_dim": 16, "pref_attn_dim": 8, "num_layers": 2})
+    arch = architecture(head, pt, rpt, obs_dim=3, action_dim=2, segment_length=H)
+    models = [build_model(arch, s).eval() for s in (0, 1)]
+    episode = np.repeat([0, 1, 2], [20, 5, 13])
+    rng = np.random.default_rng(3)
+    obs, act = rng.normal(size=(38, 3)).astype(np.float32), rng.normal(size=(38, 2)).astype(np.float32)
+    rewards = predict_rewards(SeedEnsemble(models), obs, act, episode, batch=5, progress=False)
+    starts, offsets, lasts = window_starts(episode, H)
+    with torch.no_grad():
+        for t in range(len(episode)):
+            index = np.minimum(starts[t] + np.arange(H), lasts[t])
+            for seed, model in enumerate(models):
+                full = model(torch.as_tensor(obs[None, index]), torch.as_tensor(act[None, index]))["reward"][0, offsets[t]]
+                assert abs(rewards[seed, t] - full.item()) < 1e-5, (t, seed)
+
+
 def test_an_episode_shorter_than_the_window_is_relabelled_from_its_own_steps():
     """A fast demo of 3 steps (H = 8): its rewards equal the model on those 3 steps alone, and the
     next episode's steps never leak into its window."""

@@ -7,7 +7,8 @@ episodes. This collector reproduces that structure without learning anything:
 1. ``random_episodes`` episodes of a uniform random policy (PEBBLE's seed and exploration steps);
 2. ``episodes`` episodes of the scripted expert whose action is replaced, with probability
    ``1 - competence(e)`` per decision, by a random action held ``random_hold`` steps; competence
-   rises linearly from ``start_competence`` to ``final_competence`` over the run;
+   rises linearly from ``start_competence`` to ``final_competence`` over the first ``ramp_fraction``
+   of the episodes and stays there;
 3. every ``query_every`` episodes (from the first expert episode on) a feedback session draws
    ``2 * queries_per_session`` segment starts uniformly from the last ``query_window`` episodes
    (PEBBLE's uniform sampling), until ``target.num_segments`` segments are queried.
@@ -29,8 +30,12 @@ RANDOM_LEVEL = -1
 
 
 def competence_schedule(cfg) -> np.ndarray:
-    """Competence of every expert episode, in collection order (linear ramp)."""
-    return np.linspace(cfg.start_competence, cfg.final_competence, cfg.episodes)
+    """Competence of every expert episode, in collection order: a linear ramp over the first
+    ``ramp_fraction`` of the episodes, then a plateau at ``final_competence`` (a PEBBLE run that has
+    converged spends its last episodes near-expert)."""
+    ramp = max(1, round(cfg.ramp_fraction * cfg.episodes))
+    plateau = np.full(cfg.episodes - ramp, cfg.final_competence)
+    return np.concatenate([np.linspace(cfg.start_competence, cfg.final_competence, ramp), plateau])
 
 
 def collect_curriculum(task: str, target_cfg, seed: int) -> tuple[dict[str, np.ndarray], dict]:

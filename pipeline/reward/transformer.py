@@ -20,6 +20,7 @@ token of step t has seen every state and action up to t). Heads:
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from dataclasses import asdict, dataclass
 from typing import Literal
@@ -67,18 +68,29 @@ class CausalBlock(nn.Module):
         self.attn_drop = nn.Dropout(dropout)
         self.resid_drop = nn.Dropout(dropout)
 
-    def forward(self, x: torch.Tensor, masks: tuple[torch.Tensor, ...] | None = None) -> torch.Tensor:
-        """``masks``: keep masks of (attention, attention output, MLP output), see :func:`dropout_shapes`."""
+    def forward(self, x: torch.Tensor, masks: tuple[torch.Tensor, ...] | None = None, last_only: bool = False) -> torch.Tensor:
+        """``masks``: keep masks of (attention, attention output, MLP output), see :func:`dropout_shapes`.
+        ``last_only``: the output at the last token alone, (B, 1, D): relabelling reads no other, and
+        the last token attends to every key, so it needs no causal mask."""
         attn_mask, attn_out_mask, mlp_out_mask = masks or (None, None, None)
         batch, length, dim = x.shape
-        q, k, v = self.qkv(self.ln1(x)).split(dim, dim=-1)
-        shape = (batch, length, self.heads, dim // self.heads)
-        q, k, v = (t.reshape(shape).transpose(1, 2) for t in (q, k, v))
-        scores = q @ k.transpose(-1, -2) / math.sqrt(dim // self.heads)
-        causal = torch.ones(length, length, dtype=torch.bool, device=x.device).tril()
-        scores = scores.masked_fill(~causal, float("-inf"))
+        h = self.ln1(x)
+        if last_only:  # keys and values of every token, the query of the last one only
+            weight, bias = self.qkv.weight, self.qkv.bias
+            q = F.linear(h[:, -1:], weight[:dim], bias[:dim])
+            k, v = F.linear(h, weight[dim:], bias[dim:]).split(dim, dim=-1)
+            x = x[:, -1:]
+        else:
+            q, k, v = self.qkv(h).split(dim, dim=-1)
+        head_dim = dim // self.heads
+        q = q.reshape(batch, -1, self.heads, head_dim).transpose(1, 2)
+        k, v = (t.reshape(batch, length, self.heads, head_dim).transpose(1, 2) for t in (k, v))
+        scores = q @ k.transpose(-1, -2) / math.sqrt(head_dim)
+        if not last_only:
+            causal = torch.ones(length, length, dtype=torch.bool, device=x.device).tril()
+            scores = scores.masked_fill(~causal, float("-inf"))
         attn = _dropout(self.attn_drop, scores.softmax(dim=-1), attn_mask)
-        out = (attn @ v).transpose(1, 2).reshape(batch, length, dim)
+        out = (attn @ v).transpose(1, 2).reshape(batch, x.shape[1], dim)
         x = x + _dropout(self.resid_drop, self.proj(out), attn_out_mask)
         return x + _dropout(self.resid_drop, self.mlp(self.ln2(x)), mlp_out_mask)
 
@@ -126,18 +138,26 @@ class RewardTransformer(nn.Module):
             self.mean_head = nn.Sequential(nn.Linear(half, half), nn.ReLU(), nn.Linear(half, 1))
             self.var_head = nn.Sequential(nn.Linear(half, half), nn.ReLU(), nn.Linear(half, 1))
 
-    def trunk(self, obs: torch.Tensor, act: torch.Tensor, masks: list[torch.Tensor] | None = None) -> torch.Tensor:
-        """Hidden state at every state token, (B, H, D); ``masks`` as :func:`dropout_shapes` lists them."""
+    def trunk(self, obs: torch.Tensor, act: torch.Tensor, masks: list[torch.Tensor] | None = None,
+              last_only: bool = False) -> torch.Tensor:
+        """Hidden state at every state token, (B, H, D), or at the last one, (B, 1, D), with
+        ``last_only``; ``masks`` as :func:`dropout_shapes` lists them."""
         batch, length, _ = obs.shape
         time = self.embed_timestep(torch.arange(length, device=obs.device))
         tokens = torch.stack([self.embed_action(act) + time, self.embed_state(obs) + time], dim=2)
         x = _dropout(self.embed_drop, self.embed_ln(tokens.reshape(batch, 2 * length, -1)), masks[0] if masks else None)
         for i, block in enumerate(self.blocks):
-            x = block(x, tuple(masks[1 + 3 * i : 4 + 3 * i]) if masks else None)
+            final = last_only and i == len(self.blocks) - 1
+            x = block(x, tuple(masks[1 + 3 * i : 4 + 3 * i]) if masks else None, last_only=final)
+        if last_only:  # the last token is step H's state token
+            return self.final_ln(x[:, -1:])
         return self.final_ln(x).reshape(batch, length, 2, -1)[:, :, 1]
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor, masks: list[torch.Tensor] | None = None) -> dict[str, torch.Tensor]:
-        hidden = self.trunk(obs, act, masks)
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, masks: list[torch.Tensor] | None = None,
+                last_only: bool = False) -> dict[str, torch.Tensor]:
+        """``last_only`` (relabelling): ``reward (B, 1)`` at the last step only; PT's score and weights
+        then cover that step alone and mean nothing."""
+        hidden = self.trunk(obs, act, masks, last_only)
         if self.arch.head == "pt":
             return self._preference_attention(hidden)
         return self._gaussian(hidden)
@@ -193,17 +213,19 @@ class SeedEnsemble:
         self._base.train(mode)
         return self
 
-    def _call(self, params, buffers, obs, act, masks):
-        return functional_call(self._base, (params, buffers), (obs, act, masks))
+    def _call(self, params, buffers, obs, act, masks, last_only=False):
+        return functional_call(self._base, (params, buffers), (obs, act, masks), {"last_only": last_only})
 
     def __call__(self, obs: torch.Tensor, act: torch.Tensor, shared_inputs: bool = False,
-                 dropout: list[torch.Generator] | None = None) -> dict[str, torch.Tensor]:
+                 dropout: list[torch.Generator] | None = None, last_only: bool = False) -> dict[str, torch.Tensor]:
         """Inputs (S, B, H, d) per seed, or (B, H, d) for every seed with ``shared_inputs``;
-        ``dropout``: one generator per seed for the training-mode dropout masks."""
+        ``dropout``: one generator per seed for the training-mode dropout masks; ``last_only``: the
+        outputs at the last step only (see :meth:`RewardTransformer.forward`)."""
         masks = self._dropout_masks(dropout, obs.shape[-3], obs.shape[-2], obs.device)
         data_dim = None if shared_inputs else 0
         in_dims = (0, 0, data_dim, data_dim, None if masks is None else 0)
-        return vmap(self._call, in_dims=in_dims, randomness="different")(self.params, self.buffers, obs, act, masks)
+        call = functools.partial(self._call, last_only=last_only)
+        return vmap(call, in_dims=in_dims, randomness="different")(self.params, self.buffers, obs, act, masks)
 
     def _dropout_masks(self, generators: list[torch.Generator] | None, batch: int, length: int,
                        device: torch.device) -> list[torch.Tensor] | None:
