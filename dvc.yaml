@@ -20,6 +20,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/validate.py
     params:
@@ -40,6 +43,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/source.py
       - pipeline/collect/__init__.py
@@ -49,7 +55,6 @@ stages:
       - pipeline/collect/robomimic_source.py  # Robomimic sources (issue 7)
       - pipeline/collect/robomimic_mh.py
       - pipeline/collect/robomimic_hdf5.py
-      - pipeline/labels/__init__.py
       - pipeline/labels/teacher.py
     params:
       - seed
@@ -70,6 +75,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/target.py
       - pipeline/collect/__init__.py
@@ -83,7 +91,6 @@ stages:
       - pipeline/collect/robomimic_hdf5.py
       - pipeline/rl/__init__.py
       - pipeline/rl/sac.py
-      - pipeline/labels/__init__.py
       - pipeline/labels/teacher.py
     params:
       - seed
@@ -120,6 +127,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/labels.py
       - pipeline/labels
@@ -156,6 +166,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/reward.py
       - pipeline/not_applicable.py
@@ -188,6 +201,9 @@ stages:
         - pipeline/atomic.py
         - pipeline/artifacts.py
         - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/schema.py
+        - pipeline/labels/__init__.py
+        - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
         - stages/reward.py
         - pipeline/not_applicable.py
@@ -221,6 +237,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/policy.py
       - pipeline/not_applicable.py
@@ -257,6 +276,9 @@ stages:
         - pipeline/atomic.py
         - pipeline/artifacts.py
         - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/schema.py
+        - pipeline/labels/__init__.py
+        - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
         - stages/policy.py
         - pipeline/not_applicable.py
@@ -292,6 +314,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/evaluate.py
       - pipeline/not_applicable.py
@@ -321,6 +346,9 @@ stages:
         - pipeline/atomic.py
         - pipeline/artifacts.py
         - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/schema.py
+        - pipeline/labels/__init__.py
+        - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
         - stages/evaluate.py
         - pipeline/not_applicable.py
@@ -354,6 +382,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/policy.py
       - stages/evaluate.py
@@ -401,6 +432,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/ipl.py
       - stages/evaluate.py
@@ -447,6 +481,9 @@ stages:
         - pipeline/atomic.py
         - pipeline/artifacts.py
         - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/schema.py
+        - pipeline/labels/__init__.py
+        - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
         - stages/ipl.py
         - stages/evaluate.py
@@ -490,6 +527,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/similarity.py
       - pipeline/similarity.py
@@ -521,6 +561,9 @@ stages:
       - pipeline/atomic.py
       - pipeline/artifacts.py
       - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - stages/report.py
       - pipeline/report.py

@@ -16,7 +16,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
+
+from pipeline.labels import registry as label_registry  # light: pydantic only, its builders are strings
+from pipeline.schema import Section
 
 DEFAULT_PARAMS = Path("params.yaml")
 
@@ -24,11 +27,6 @@ DEFAULT_PARAMS = Path("params.yaml")
 class ConfigError(ValueError):
     """params.yaml is invalid; the message names the key, the value and what is allowed."""
 
-
-class Section(BaseModel):
-    """Base of every config section: immutable, no unknown keys, no type coercion surprises, no NaN or inf."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 def _check_metaworld_task(task: str) -> str:
@@ -402,11 +400,9 @@ class VideoConfig(Section):
 
 
 CostName = Literal["euclidean", "cosine"]
-ActionFeature = Literal["magnitude", "smoothness", "autocorrelation", "spread"]
-# the registered methods (pipeline/labels/registry.py), spelled out: importing the registry here would put
-# every label builder in every stage's dependency closure; tests/test_labels_rank.py keeps the two equal
-LabelMethod = Literal["scripted", "noisy", "similarity", "cpa", "cpa_fused", "mixed", "few_shot_oracle", "random_prior",
-                      "cpa_rank"]
+LabelMethod = Literal[label_registry.names()]  # the registered methods, in registry order
+# each method's params group, re-exported (pipeline/labels/cpa.py reads FusedCPAConfig from here)
+FusedCPAConfig, CPARankConfig, RandomPriorConfig = (label_registry.get(m).params for m in ("cpa_fused", "cpa_rank", "random_prior"))
 
 
 class CPAConfig(Section):
@@ -442,84 +438,15 @@ class CPAConfig(Section):
         return self
 
 
-class NoKnobsConfig(Section):
-    """A label method without knobs of its own (it reads only ``cpa`` and ``labels.num_labels``)."""
 
 
-class FusedCPAConfig(Section):
-    """cpa_fused: fused GW, the GW term plus a cross-task cost on action-only segment features."""
-
-    alpha: float = Field(ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the action cost")
-    action_features: tuple[ActionFeature, ...] = Field(
-        min_length=1, description="per segment: mean |a|, mean |a_t+1 - a_t|, lag-1 autocorrelation, per-dim std")
-
-
-class NoisyLabelsConfig(Section):
-    """noisy: the scripted oracle with a fraction of labels flipped (paper: 0.1, 0.2, 0.3)."""
-
-    flip_fraction: float = Field(ge=0.0, le=1.0)
-
-
-class MixedLabelsConfig(Section):
-    """mixed (few-shot): oracle_labels scripted labels, the rest CPA (paper: 0, 5, 10, 15, 20 of 100)."""
-
-    oracle_labels: int = Field(ge=0, le=10_000_000)
-
-
-class FewShotOracleConfig(Section):
-    """few_shot_oracle: only the scripted labels of the mixed set's oracle pairs (PT's few-shot baseline, Fig. 4)."""
-
-    oracle_labels: int = Field(ge=1, le=10_000_000, description="must equal labels.mixed.oracle_labels")
-
-
-SharedFeature = Literal["hand_object_distance", "hand_object_min_distance", "hand_speed", "action_magnitude"]
-
-
-class RandomPriorConfig(Section):
-    """random_prior: no source; segments further from uniform-random target rollouts are better."""
-
-    anchor_episodes: int = Field(ge=1, le=10_000, description="uniform-random episodes of the target env")
-    rollout_length: int = Field(ge=2, le=100_000, description="steps per random episode (>= the segment length)")
-    anchor_segments: int = Field(ge=1, le=1_000_000, description="random windows cut from the rollouts")
-    knn_k: int = Field(ge=1, le=1000, description="novelty = mean distance to the k-th nearest random state")
-    state_stride: int = Field(ge=1, le=1000, description="every n-th random state is a reference (speed)")
-
-
-class CPARankConfig(RandomPriorConfig):
-    """cpa_rank: anchored fused GW with rank aggregation (pipeline/labels/rank.py)."""
-
-    batch_size: int = Field(ge=2, le=256, description="N target segments per GW problem")
-    anchors_per_problem: int = Field(ge=1, le=256, description="R random anchors added to every problem")
-    appearances: int = Field(ge=1, le=100, description="problems each target segment appears in")
-    alpha: float = Field(ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the anchor pin")
-    prior_weight: float = Field(ge=0.0, le=1.0, description="rank-fusion weight of the random prior (0: transfer only)")
-    margin: float = Field(ge=0.0, le=1.0, description="score differences within it are labelled 0.5")
-    max_iter: int = Field(ge=1, le=100_000, description="outer GW iterations (the other solver knobs: cpa)")
-    epsilon: float = Field(gt=0.0, le=100.0, description="entropic regularisation of its GW problems")
-    shared_features: tuple[SharedFeature, ...] = Field(description="cross-task linear cost on these descriptors; [] = none")
-
-    @model_validator(mode="after")
-    def _enough_anchors(self) -> "CPARankConfig":
-        if self.anchors_per_problem > self.anchor_segments:
-            raise ValueError(f"anchors_per_problem={self.anchors_per_problem} exceeds anchor_segments={self.anchor_segments}")
-        return self
-
-
-class LabelsConfig(Section):
-    """labels@<source>-<target>-<method>: label sets on target segment pairs, and their accuracy."""
+class _LabelsBase(Section):
+    """labels@<source>-<target>-<method>: label sets on target segment pairs, and their accuracy.
+    Each registered method adds its params group ``labels.<name>`` (see :data:`LabelsConfig`)."""
 
     methods: tuple[LabelMethod, ...] = Field(min_length=1, description="a DVC matrix axis")
     num_labels: int = Field(ge=1, le=10_000_000, description="labels per set (paper: 100, 500 or 1000)")
     num_labels_by_target: dict[str, int] = Field(description="per-target override of num_labels")
-    scripted: NoKnobsConfig
-    similarity: NoKnobsConfig
-    cpa: NoKnobsConfig
-    cpa_fused: FusedCPAConfig
-    noisy: NoisyLabelsConfig
-    mixed: MixedLabelsConfig
-    few_shot_oracle: FewShotOracleConfig
-    random_prior: RandomPriorConfig
-    cpa_rank: CPARankConfig
 
     @model_validator(mode="after")
     def _few_shot_matches_mixed(self) -> "LabelsConfig":
@@ -540,6 +467,11 @@ class LabelsConfig(Section):
 
     def count_for(self, target: str) -> int:
         return self.num_labels_by_target.get(target, self.num_labels)
+
+
+# one required params group per registered method, its model declared beside the method's entry
+LabelsConfig = create_model("LabelsConfig", __base__=_LabelsBase, __module__=__name__,
+                            **{m.name: (m.params, Field(description=m.summary)) for m in label_registry.METHODS.values()})
 
 
 class ControlConfig(Section):

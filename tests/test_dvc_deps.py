@@ -52,6 +52,16 @@ def _with_parents(name: str) -> list[str]:
 
 
 LAZY_BUILDER = re.compile(r"(pipeline|stages)(\.\w+)+:\w+")
+# the label registry names its builders as "module:function" strings; pipeline/labels/methods.py
+# imports them (LabelMethod.build), so they belong to that module's closure, not to the registry's
+# (which every stage imports through config validation)
+REGISTRY, BUILDER_CALLER = "pipeline/labels/registry.py", "pipeline/labels/methods.py"
+
+
+def registry_builders(root: Path) -> set[str]:
+    tree = ast.parse((root / REGISTRY).read_text(), filename=REGISTRY)
+    return {n.value.partition(":")[0] for n in ast.walk(tree)
+            if isinstance(n, ast.Constant) and isinstance(n.value, str) and LAZY_BUILDER.fullmatch(n.value)}
 
 
 def imported_modules(rel: str, root: Path = REPO) -> set[str]:
@@ -70,8 +80,9 @@ def imported_modules(rel: str, root: Path = REPO) -> set[str]:
                 base = ".".join(anchor + ([base] if base else []))
             names.update(_with_parents(base))
             names.update(f"{base}.{alias.name}" for alias in node.names)  # `from pkg import submodule`
-        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and LAZY_BUILDER.fullmatch(node.value):
-            names.update(_with_parents(node.value.partition(":")[0]))  # the label registry's "module:function"
+    if rel == BUILDER_CALLER:
+        for builder in registry_builders(root):
+            names.update(_with_parents(builder))
     return {f for f in map(lambda n: module_file(n, root), names) if f}
 
 

@@ -100,7 +100,11 @@ def test_novelty_is_distance_from_random_states():
 
 
 def test_registry_names_the_config_schema_and_builds_every_method():
-    assert get_args(LabelMethod) == registry.names()
+    from pipeline.config import LabelsConfig
+
+    assert get_args(LabelMethod) == registry.names()  # the schema reads the registry
+    for name, method in registry.METHODS.items():  # one params group per method, its own model
+        assert LabelsConfig.model_fields[name].annotation is method.params
     with pytest.raises(ValueError, match="unknown label method 'nope'"):
         registry.get("nope")
     for method in registry.METHODS.values():
