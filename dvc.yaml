@@ -19,11 +19,12 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/validate.py
     params:
       - params.yaml:        # every key
@@ -42,19 +43,27 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/source.py
       - pipeline/collect/__init__.py
+      - pipeline/collect/metaworld.py         # the suites' collectors (pipeline/suites/collect.py imports
+      - pipeline/collect/robomimic.py         # them all: the target collectors below come with them)
       - pipeline/collect/source.py
       - pipeline/collect/rollout.py
       - pipeline/collect/scripted.py          # segment sampling of the Robomimic hdf5 reader
+      - pipeline/collect/curriculum.py
+      - pipeline/collect/pebble.py
+      - pipeline/collect/pebble_reward.py
       - pipeline/collect/robomimic_source.py  # Robomimic sources (issue 7)
       - pipeline/collect/robomimic_mh.py
       - pipeline/collect/robomimic_hdf5.py
+      - pipeline/rl/__init__.py
+      - pipeline/rl/sac.py
       - pipeline/labels/teacher.py
     params:
       - seed
@@ -74,19 +83,24 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/target.py
       - pipeline/collect/__init__.py
+      - pipeline/collect/metaworld.py         # the suites' collectors (pipeline/suites/collect.py imports
+      - pipeline/collect/robomimic.py         # them all: the source collectors below come with them)
       - pipeline/collect/scripted.py
       - pipeline/collect/rollout.py
       - pipeline/collect/pebble.py
       - pipeline/collect/pebble_reward.py
       - pipeline/collect/pebble_curve.py
       - pipeline/collect/curriculum.py
+      - pipeline/collect/source.py
+      - pipeline/collect/robomimic_source.py
       - pipeline/collect/robomimic_mh.py      # Robomimic targets (issue 7)
       - pipeline/collect/robomimic_hdf5.py
       - pipeline/rl/__init__.py
@@ -126,11 +140,12 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/labels.py
       - pipeline/labels
       - pipeline/collect/__init__.py
@@ -165,14 +180,16 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/reward.py
       - pipeline/not_applicable.py
       - pipeline/reward
+      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
     params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
       - seed
       - device
@@ -200,14 +217,16 @@ stages:
         - pipeline/__init__.py
         - pipeline/atomic.py
         - pipeline/artifacts.py
-        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
         - pipeline/schema.py
         - pipeline/labels/__init__.py
         - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
+        - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/reward.py
         - pipeline/not_applicable.py
         - pipeline/reward
+        - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
         - seed
         - device
@@ -236,16 +255,18 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/policy.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
+      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/rl/nets.py
     params:
       - seed
@@ -275,16 +296,18 @@ stages:
         - pipeline/__init__.py
         - pipeline/atomic.py
         - pipeline/artifacts.py
-        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
         - pipeline/schema.py
         - pipeline/labels/__init__.py
         - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
+        - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/policy.py
         - pipeline/not_applicable.py
         - pipeline/evaluate.py
         - pipeline/rl/__init__.py
         - pipeline/rl/iql.py
+        - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
         - pipeline/rl/nets.py
       params:
         - seed
@@ -313,16 +336,18 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/evaluate.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
+      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/rl/nets.py
       - pipeline/video.py
     params:
@@ -345,16 +370,18 @@ stages:
         - pipeline/__init__.py
         - pipeline/atomic.py
         - pipeline/artifacts.py
-        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
         - pipeline/schema.py
         - pipeline/labels/__init__.py
         - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
+        - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/evaluate.py
         - pipeline/not_applicable.py
         - pipeline/evaluate.py
         - pipeline/rl/__init__.py
         - pipeline/rl/iql.py
+        - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
         - pipeline/rl/nets.py
         - pipeline/video.py
       params:
@@ -381,17 +408,19 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/policy.py
       - stages/evaluate.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
+      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/rl/nets.py
       - pipeline/video.py
     params:
@@ -431,15 +460,17 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/ipl.py
       - stages/evaluate.py
       - pipeline/not_applicable.py
       - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
+      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
       - pipeline/rl/ipl.py
@@ -480,15 +511,17 @@ stages:
         - pipeline/__init__.py
         - pipeline/atomic.py
         - pipeline/artifacts.py
-        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+        - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
         - pipeline/schema.py
         - pipeline/labels/__init__.py
         - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
         - pipeline/envs
+        - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/ipl.py
         - stages/evaluate.py
         - pipeline/not_applicable.py
         - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
+        - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
         - pipeline/evaluate.py
         - pipeline/rl/__init__.py
         - pipeline/rl/ipl.py
@@ -526,11 +559,12 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/similarity.py
       - pipeline/similarity.py
     params:
@@ -560,11 +594,12 @@ stages:
       - pipeline/__init__.py
       - pipeline/atomic.py
       - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/envs
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/report.py
       - pipeline/report.py
       - pipeline/stats.py   # the bootstrap intervals, IQM, P(improvement), Spearman

@@ -236,6 +236,14 @@ def _check_segments(arrays: Mapping[str, np.ndarray], length: int, origin: str) 
             raise ArtifactError(f"{origin}: array {name!r} indexes outside the {len(starts)} segments")
 
 
+def segment_steps(target: "Store") -> np.ndarray:
+    """Transition indices ``(K, H)`` of a target store's candidate segments, ``segment_start + [0, H)``:
+    the one place segments are cut (labels, reward training; read_store has checked that each lies
+    inside one episode)."""
+    length = int(target.attrs["segment_length"])
+    return target["segment_start"][:, None] + np.arange(length)[None, :]
+
+
 def target_fingerprint(target: "Store") -> str:
     """A content hash of what label sets index and read: segments, episodes, observations, actions, rewards."""
     digest = hashlib.sha256()

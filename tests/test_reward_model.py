@@ -163,3 +163,9 @@ def test_normalise_scales_by_episode_length_over_return_range():
     norm, scale = normalise(raw, episode)
     assert np.allclose(scale, [4 / 8, 4 / 4])
     assert np.allclose(norm, raw * scale[:, None])
+    # one rule for relabelled and ground-truth rewards: equal returns are an error in both
+    with pytest.raises(ValueError, match="same return"):
+        normalise(np.ones((1, 12), np.float32), episode)
+    from pipeline.rl.iql import ground_truth_rewards
+
+    np.testing.assert_array_equal(ground_truth_rewards(raw[0], episode, normalise=True), norm[0])

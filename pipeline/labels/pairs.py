@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.artifacts import Store
+from pipeline.artifacts import Store, segment_steps
 from pipeline.config import CPAConfig
 from pipeline.labels.teacher import pair_labels
 
@@ -47,10 +47,7 @@ def source_segments(store: Store) -> Segments:
 
 def target_segments(store: Store) -> Segments:
     """The candidate segments ``segment_start + [0, H)`` of a target store, with summed rewards."""
-    length = int(store.attrs["segment_length"])
-    steps = store["segment_start"][:, None] + np.arange(length)[None, :]
-    if steps.size and steps.max() >= len(store["actions"]):
-        raise LabelingError(f"{store.path}: segment_start + segment_length runs past the dataset end")
+    steps = segment_steps(store)
     rewards = store["rewards"][steps].astype(np.float64)
     return Segments(store["observations"][steps], store["actions"][steps], rewards.sum(axis=1))
 

@@ -19,6 +19,7 @@ import torch
 from tqdm import tqdm
 
 from pipeline.reward.transformer import SeedEnsemble
+from pipeline.scaling import return_range_scale
 
 
 def window_starts(episode_id: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -81,12 +82,5 @@ def _window_rewards(ens: SeedEnsemble, obs: torch.Tensor, act: torch.Tensor, sta
 
 def normalise(rewards: np.ndarray, episode_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """PT's IQL scaling per seed: rewards (S, N) -> (normalised (S, N), scale (S,))."""
-    _, episode_index, counts = np.unique(episode_id, return_inverse=True, return_counts=True)
-    length = counts.max()
-    scales = []
-    for row in rewards:
-        returns = np.bincount(episode_index, weights=row.astype(np.float64))
-        spread = returns.max() - returns.min()
-        scales.append(length / spread if spread > 0 else 1.0)
-    scale = np.asarray(scales, dtype=np.float64)
+    scale = np.array([return_range_scale(row, episode_id) for row in rewards], dtype=np.float64)
     return (rewards * scale[:, None]).astype(np.float32), scale.astype(np.float32)

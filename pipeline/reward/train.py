@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from pipeline.artifacts import ArtifactError, Store
+from pipeline.artifacts import ArtifactError, Store, segment_steps
 from pipeline.config import PTConfig, RPTConfig, SemiConfig
 from pipeline.reward.losses import aggregate, preference_ce, pseudo_label_ce, rpt_loss
 from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model
@@ -50,12 +50,7 @@ class PreferenceData:
 
 def segments_of(target: Store) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(obs, actions, true returns) of every candidate segment of a target store."""
-    length = int(target.attrs["segment_length"])
-    starts = target["segment_start"]
-    episode = target["episode_id"]
-    window = starts[:, None] + np.arange(length)
-    if window.max() >= len(episode) or (episode[window] != episode[starts][:, None]).any():
-        raise ArtifactError(f"{target.path}: a candidate segment runs past its episode (segment_length={length})")
+    window = segment_steps(target)
     return target["observations"][window], target["actions"][window], target["rewards"][window].sum(-1)
 
 

@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from pipeline.config import IQLConfig
 from pipeline.rl.nets import EnsembleMLP, repeat_members, seed_generators
+from pipeline.scaling import return_range_scale
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # IQL's policy bounds
 INIT_SALT, DROPOUT_SALT, BATCH_SALT = 11, 23, 37
@@ -63,12 +64,7 @@ def ground_truth_rewards(rewards: np.ndarray, episode_id: np.ndarray, normalise:
     rewards = rewards.astype(np.float32)
     if not normalise:
         return rewards
-    returns = np.bincount(episode_id, weights=rewards)
-    spread = returns.max() - returns.min()
-    if spread <= 0:
-        raise ValueError("ground-truth rewards: every episode has the same return, cannot normalise")
-    episode_length = np.bincount(episode_id).max()
-    return (rewards * (episode_length / spread)).astype(np.float32)
+    return (rewards * np.float64(return_range_scale(rewards, episode_id))).astype(np.float32)  # as relabelling
 
 
 def offline_data(arrays: dict[str, np.ndarray], rewards: np.ndarray, device: str) -> OfflineData:
