@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import json
+import os
+from pathlib import Path
 
 import pytest
 import yaml
 
 from pipeline.config import load_config
+from tests.fingerprint import differences, fingerprint, platform_key
 from tests.test_dvc_foundation import copy_repo, run
+
+# the tiny run's outputs, recorded before the issue-16 refactor: a refactor must not change them
+# (PEARL_RECORD_FINGERPRINT=1 records them again, after a change that is meant to alter results)
+FINGERPRINT = Path(__file__).parent / "data" / "tiny_repro_fingerprint.json"
 
 
 def tiny_profile(path) -> None:
@@ -22,7 +29,7 @@ def tiny_profile(path) -> None:
         p["labels"][method].update(anchor_episodes=2, rollout_length=60)
     p["labels"]["num_labels"] = 12
     p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2)
-    p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32)
+    p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32, threads=1)
     p["eval"].update(episodes=2, curve_episodes=1, num_envs=2, episode_length=60)
     p["video"]["enabled"] = False
     for column in p["columns"]:
@@ -54,6 +61,8 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     report = (repo / "reports/results.md").read_text()
     assert "faucet-close->window-open" in report and "RPT+CPA" in report and "Missing" not in report
 
+    check_fingerprint(repo)
+
     shown = json.loads(run(["dvc", "metrics", "show", "--json"], repo))
     assert shown, "dvc metrics show found no metrics"
 
@@ -69,6 +78,17 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     assert rpt_stages and rpt_stages <= stale
     assert not {s for s in stale if s in rewards and s not in rpt_stages}
     assert not {s for s in stale if s.startswith(("labels@", "source@", "target@", "control@"))}
+
+
+def check_fingerprint(repo) -> None:
+    measured = {"platform": platform_key(), "prints": fingerprint(repo)}
+    if os.environ.get("PEARL_RECORD_FINGERPRINT") == "1":
+        FINGERPRINT.write_text(json.dumps(measured, indent=1, sort_keys=True) + "\n")
+    recorded = json.loads(FINGERPRINT.read_text())
+    same_platform = recorded["platform"] == measured["platform"]
+    problems = differences(recorded["prints"], measured["prints"], compare_trained=same_platform)
+    assert not problems, (f"{len(problems)} outputs differ from {FINGERPRINT.name} (recorded on {recorded['platform']}; "
+                          f"torch-trained outputs compared: {same_platform}):\n" + "\n".join(problems[:20]))
 
 
 def stage_commands(repo) -> dict[str, str]:
