@@ -29,17 +29,11 @@ class ConfigError(ValueError):
 
 
 
-def _check_metaworld_task(task: str) -> str:
-    """A Meta-World v3 task name, or a Robomimic one (``lift-mh``, ``can-mh``, ``square-mh``, ...)."""
-    from pipeline.envs.metaworld import UnknownTaskError, check_task
-    from pipeline.envs.robomimic import is_robomimic_task, robomimic_tasks
+def _check_task(task: str) -> str:
+    """A task of a registered suite (pipeline/suites): Meta-World v3, Robomimic (``lift-mh``, ...)."""
+    from pipeline.suites import check_task
 
-    if is_robomimic_task(task):
-        return task
-    try:
-        return check_task(task)
-    except UnknownTaskError as err:
-        raise ValueError(f"{err}; or a Robomimic task: {', '.join(robomimic_tasks())}") from None
+    return check_task(task)  # UnknownTaskError is a ValueError: pydantic reports it at the key
 
 
 class SourceConfig(Section):
@@ -118,7 +112,7 @@ class PebbleConfig(Section):
             if b.steps <= self.seed_steps + self.unsup_steps:
                 raise ValueError(f"{name}.steps={b.steps} leaves no step after seed_steps + unsup_steps")
         for task in self.budgets:
-            _check_metaworld_task(task)
+            _check_task(task)
         return self
 
 
@@ -332,13 +326,11 @@ class IQLConfig(Section):
     robomimic: IQLSuiteOverride = Field(description="applied for Robomimic targets (paper: 0.5, 0.1)")
 
     def for_task(self, task: str) -> "IQLConfig":
-        """The settings IQL uses on ``task``: the shared ones, with the suite's overrides applied."""
-        from pipeline.envs.robomimic import is_robomimic_task
+        """The settings IQL uses on ``task``: the shared ones, with its suite's overrides applied."""
+        from pipeline.suites import suite_for
 
-        if not is_robomimic_task(task):
-            return self
-        changes = {k: v for k, v in self.robomimic.model_dump().items() if v is not None}
-        return self.model_copy(update=changes)
+        changes = suite_for(task).iql_overrides(self)
+        return self.model_copy(update=changes) if changes else self
 
 
 class IPLConfig(Section):
@@ -460,7 +452,7 @@ class _LabelsBase(Section):
     @classmethod
     def _known_targets(cls, counts: dict[str, int]) -> dict[str, int]:
         for task, count in counts.items():
-            _check_metaworld_task(task)
+            _check_task(task)
             if not isinstance(count, int) or count < 1:
                 raise ValueError(f"{task}: label count must be a positive integer, got {count!r}")
         return counts
@@ -508,10 +500,11 @@ class RunConfig(ColumnConfig):
 
 
 def cross_suite(source: str, target: str) -> bool:
-    """Meta-World and Robomimic share no action space: no label method (so no cell) spans them."""
-    from pipeline.envs.robomimic import is_robomimic_task
+    """Tasks of different suites (Meta-World, Robomimic) share no action space: no label method (so no
+    cell) spans them."""
+    from pipeline.suites import cross_suite as different_suites
 
-    return is_robomimic_task(source) != is_robomimic_task(target)
+    return different_suites(source, target)
 
 
 def column_cells(columns: tuple[ColumnConfig, ...], sources: tuple[str, ...], targets: tuple[str, ...]) -> dict[str, RunConfig]:
@@ -609,7 +602,10 @@ class Config(Section):
                     if value not in allowed:
                         raise ValueError(f"{where}.{field} = {value!r} is not one of {list(allowed)}")
                 if isinstance(entry, RunConfig) and cross_suite(entry.source, entry.target):
-                    raise ValueError(f"{where}: {entry.source} -> {entry.target} crosses suites (Meta-World vs Robomimic): no label method applies")
+                    from pipeline.suites import suite_titles
+
+                    raise ValueError(f"{where}: {entry.source} -> {entry.target} crosses suites "
+                                     f"({suite_titles(entry.source, entry.target)}): no label method applies")
                 method = (entry.labels, entry.reward)
                 if group.endswith("columns") and method in seen:
                     raise ValueError(f"{where} repeats {seen[method]}: labels {entry.labels!r}, reward {entry.reward!r}")
@@ -633,7 +629,7 @@ class Config(Section):
     @classmethod
     def _known_tasks(cls, tasks: tuple[str, ...]) -> tuple[str, ...]:
         for task in tasks:
-            _check_metaworld_task(task)
+            _check_task(task)
         if len(set(tasks)) != len(tasks):
             raise ValueError(f"task list has duplicates: {list(tasks)}")
         return tasks

@@ -20,9 +20,7 @@ from tqdm import tqdm
 
 from pipeline.atomic import atomic_write_text
 from pipeline.config import EvalConfig
-from pipeline.envs.metaworld import MetaWorldEnv
-from pipeline.envs import make_env
-from pipeline.envs.robomimic import RobomimicEnv, is_robomimic_task
+from pipeline.suites import suite_for
 
 BatchPolicy = Callable[[np.ndarray], np.ndarray]  # observations (S, M, d) -> actions (S, M, a)
 
@@ -50,19 +48,17 @@ class EvalResult:
 
 
 class EnvPool:
-    """``size`` environments of one task, built once (0.5 s each) and reused across evaluations."""
+    """``size`` environments of one task (its suite's), built once (0.5 s each) and reused across evaluations."""
 
     def __init__(self, task: str, size: int, episode_length: int):
         self.task, self.episode_length = task, episode_length
-        self.envs = [make_env(task, i, episode_length) for i in range(size)]
+        self.suite = suite_for(task)
+        self.envs = [self.suite.make_env(task, i, episode_length) for i in range(size)]
 
     def start(self, slot: int, env_seed: int) -> np.ndarray:
         env = self.envs[slot]
         # after reseeding, the episode depends on env_seed only, not on the slot or its history (tests)
-        if isinstance(env, RobomimicEnv):
-            env.reseed(env_seed)
-        else:
-            env.env.seed(env_seed)
+        env.reseed(env_seed)
         return env.reset()
 
     def close(self) -> None:

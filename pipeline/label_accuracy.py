@@ -19,7 +19,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pipeline.artifacts import read_store, write_store
-from pipeline.config import Config, parse_config, to_params
+from pipeline.config import Config, parse_config
 from pipeline.labels.pairs import prepare
 
 METAWORLD_PAIRS = tuple((s, t) for s in ("button-press", "faucet-close")
@@ -68,37 +68,21 @@ def _store(path: Path, kind: str, make: Callable[[], tuple[dict, dict]]):
 
 
 def source_store(task: str, cfg: Config, folder: Path):
-    def make():
-        if task.endswith(("-mh", "-ph")):
-            from pipeline.collect.robomimic_source import collect_robomimic_source
+    """The task's source store in ``folder``, collected by its suite (as the source stage) if missing."""
+    from pipeline.suites.collect import collect_source
 
-            return collect_robomimic_source(task, cfg)
-        from pipeline.collect.source import collect_source
-
-        arrays, attrs = collect_source(task, cfg.source, cfg.seed)
-        return arrays, {**attrs, "params": {"seed": cfg.seed, "source": to_params(cfg.source)}}
-    return _store(folder / "source" / f"{task}.zarr", "source", make)
+    return _store(folder / "source" / f"{task}.zarr", "source", lambda: collect_source(task, cfg))
 
 
 def target_store(task: str, cfg: Config, recipe: str, folder: Path, plan: HarnessPlan):
+    """A PEBBLE run's store, or the task's target store in ``folder`` collected by its suite with the
+    recipe's collector (Meta-World: ``recipe_config`` sets it; Robomimic: ``robomimic.collector``)."""
     if recipe == "pebble":
         return read_store(plan.pebble_stores[task], "target")
+    from pipeline.suites.collect import collect_target
 
-    def make():
-        if task.endswith(("-mh", "-ph")):
-            from pipeline.collect.robomimic_mh import collect_scripted_mh
-
-            return collect_scripted_mh(task, cfg, folder / "robomimic" / f"{task}.hdf5")
-        if recipe == "curriculum":
-            from pipeline.collect.curriculum import collect_curriculum
-
-            arrays, attrs = collect_curriculum(task, cfg.target, cfg.seed)
-        else:
-            from pipeline.collect.scripted import collect_scripted
-
-            arrays, attrs = collect_scripted(task, cfg.target, cfg.seed)
-        return arrays, {**attrs, "params": {"seed": cfg.seed, "target": to_params(cfg.target)}}
-    return _store(folder / "target" / f"{task}.zarr", "target", make)
+    out = folder / "target" / f"{task}.zarr"
+    return _store(out, "target", lambda: collect_target(task, cfg, out, data_dir=folder))
 
 
 def label_row(method: str, source, target, cfg: Config, recipe: str, problems) -> dict:
@@ -106,12 +90,18 @@ def label_row(method: str, source, target, cfg: Config, recipe: str, problems) -
     from pipeline.labels.methods import build_labels
     from pipeline.labels.metrics import label_metrics
 
+    from pipeline.labels.similarity import NotApplicableError
+
     start = time.perf_counter()
-    labels, _ = build_labels(method, source, target, cfg, problems)
+    row = {"source": source.attrs["task"], "target": target.attrs["task"], "method": method, "seed": cfg.seed, "data": recipe}
+    try:
+        labels, _ = build_labels(method, source, target, cfg, problems)
+    except NotApplicableError as err:  # e.g. PT+Sim across observation sizes: a row that says why, not a crash
+        return {**row, "accuracy": None, "accuracy_cross_cluster": None, "accuracy_within_cluster": None,
+                "orientation_share": None, "num_labels": 0, "predicted_ties": None, "seconds": 0.0, "not_applicable": str(err)}
     seconds = time.perf_counter() - start
     metrics = label_metrics(labels, source.attrs["task"], target.attrs["task"], method)
-    return {"source": source.attrs["task"], "target": target.attrs["task"], "method": method, "seed": cfg.seed,
-            "data": recipe, "accuracy": metrics["accuracy"],
+    return {**row, "accuracy": metrics["accuracy"],
             "accuracy_cross_cluster": metrics["accuracy_cross_cluster"],
             "accuracy_within_cluster": metrics["accuracy_within_cluster"],
             "orientation_share": metrics.get("orientation_share"), "num_labels": metrics["num_labels"],

@@ -1,10 +1,11 @@
-"""Off-screen rollout videos of one seed's deterministic policy, on Meta-World or Robomimic tasks.
+"""Off-screen rollout videos of one seed's deterministic policy, on any suite's task.
 
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when the first renderer is created, so it is set
 here, right before rendering, and nowhere else: ``osmesa`` (software, needs the system package
 ``libosmesa6``) on CPU, ``egl`` (``libegl1``) with CUDA. A value the user already exported wins.
-Meta-World renders through gymnasium (camera ``video.camera``), Robomimic through
-:class:`pipeline.envs.robomimic.OffscreenRenderer` (camera ``video.robomimic_camera``).
+The task's suite draws each frame (``Suite.video_frame``): Meta-World through gymnasium (camera
+``video.camera``), Robomimic through :class:`pipeline.envs.robomimic.OffscreenRenderer` (camera
+``video.robomimic_camera``).
 """
 
 from __future__ import annotations
@@ -13,11 +14,9 @@ import os
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from pipeline.atomic import atomic_file
 from pipeline.config import VideoConfig
-from pipeline.envs.robomimic import is_robomimic_task
 from pipeline.evaluate import BatchPolicy, EnvPool
 
 
@@ -46,21 +45,11 @@ def rollout_frames(policy: BatchPolicy, seed_index: int, num_seeds: int, task: s
                 succeeded |= step.success
                 tail -= succeeded
                 if t % cfg.frame_every == 0:
-                    frames.append(_frame(env, task, cfg))
+                    frames.append(pool.suite.video_frame(env, cfg))
             successes.append(bool(succeeded))
     finally:
         pool.close()
     return frames, successes
-
-
-def _frame(env, task: str, cfg: VideoConfig) -> np.ndarray:
-    if is_robomimic_task(task):
-        return env.render(camera=cfg.robomimic_camera, size=cfg.size)
-    return _resize(env.render(camera=cfg.camera), cfg.size)
-
-
-def _resize(frame: np.ndarray, size: int) -> np.ndarray:
-    return np.asarray(Image.fromarray(frame).resize((size, size), Image.BILINEAR))
 
 
 def write_video(frames: list[np.ndarray], path: Path, fps: int) -> Path:

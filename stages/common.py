@@ -11,7 +11,7 @@ import typer
 
 from pipeline.artifacts import ArtifactError
 from pipeline.config import Config, ConfigError, load_config
-from pipeline.envs.metaworld import UnknownTaskError
+from pipeline.envs import UnknownTaskError  # any suite's, and the registry's
 
 PARAMS_OPTION = typer.Option(Path("params.yaml"), "--params", help="params file to validate and read")
 

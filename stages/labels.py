@@ -11,8 +11,7 @@ import typer
 from pipeline.artifacts import read_store, target_fingerprint, write_store
 from pipeline.atomic import atomic_write_text
 from pipeline.config import LabelMethod
-from pipeline.envs.metaworld import check_task
-from pipeline.envs.robomimic import is_robomimic_task
+from pipeline.suites import check_task, cross_suite, suite_titles
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
 METHODS = get_args(LabelMethod)
@@ -35,7 +34,7 @@ def labels(
 
     with friendly_errors():
         cfg = config(params)
-        check_any_task(source), check_any_task(target)
+        check_task(source), check_task(target)
         if method not in METHODS:
             raise typer.BadParameter(f"unknown method {method!r}; known: {', '.join(METHODS)}")
         name = f"{source}-{target}-{method}"
@@ -66,11 +65,6 @@ def labels(
                    f"of {report['solver_problems']}")
 
 
-def check_any_task(task: str) -> str:
-    """A Meta-World v3 task or a Robomimic one (``square-mh``, ``can-mh``, ``lift-mh``, ...)."""
-    return task if is_robomimic_task(task) else check_task(task)
-
-
 def not_applicable(method: str, source: str, target: str, source_attrs: dict, target_attrs: dict) -> str | None:
     """Why ``method`` is undefined for this pair (the paper's "N/A"), or None.
 
@@ -79,8 +73,8 @@ def not_applicable(method: str, source: str, target: str, source_attrs: dict, ta
     """
     from pipeline.labels.similarity import not_applicable_reason
 
-    if is_robomimic_task(source) != is_robomimic_task(target):
-        return f"{source} and {target} are from different suites (Meta-World vs Robomimic): no shared action space"
+    if cross_suite(source, target):
+        return f"{source} and {target} are from different suites ({suite_titles(source, target)}): no shared action space"
     if method == "similarity":
         return not_applicable_reason(source_attrs, target_attrs)
     return None

@@ -64,6 +64,17 @@ def registry_builders(root: Path) -> set[str]:
             if isinstance(n, ast.Constant) and isinstance(n.value, str) and LAZY_BUILDER.fullmatch(n.value)}
 
 
+# likewise the task suites (pipeline/suites/*.py) name their collectors as "module:function"
+# strings that pipeline/suites/collect.py imports (the source and target stages, the harness)
+SUITES, COLLECTOR_CALLER = "pipeline/suites", "pipeline/suites/collect.py"
+
+
+def suite_collectors(root: Path) -> set[str]:
+    strings = {n.value for path in sorted((root / SUITES).glob("*.py")) for n in ast.walk(ast.parse(path.read_text()))
+               if isinstance(n, ast.Constant) and isinstance(n.value, str)}
+    return {s.partition(":")[0] for s in strings if LAZY_BUILDER.fullmatch(s)}
+
+
 def imported_modules(rel: str, root: Path = REPO) -> set[str]:
     """The project modules one file imports, anywhere in it (lazy imports included), as file paths."""
     tree = ast.parse((root / rel).read_text(), filename=rel)
@@ -82,6 +93,9 @@ def imported_modules(rel: str, root: Path = REPO) -> set[str]:
             names.update(f"{base}.{alias.name}" for alias in node.names)  # `from pkg import submodule`
     if rel == BUILDER_CALLER:
         for builder in registry_builders(root):
+            names.update(_with_parents(builder))
+    if rel == COLLECTOR_CALLER:
+        for builder in suite_collectors(root):
             names.update(_with_parents(builder))
     return {f for f in map(lambda n: module_file(n, root), names) if f}
 

@@ -84,4 +84,4 @@ def test_stage_reports_bad_params_without_traceback(repo_root, tmp_path):
     assert proc.returncode == 2 and "source.num_trajectories = 'one'" in proc.stderr
     assert "Traceback" not in proc.stderr and not out.exists()
     proc = subprocess.run(["pearl", "source", "faucet-clos", "--out", str(out)], capture_output=True, text=True, env=env, cwd=repo_root)
-    assert proc.returncode == 2 and "unknown Meta-World task 'faucet-clos'" in proc.stderr
+    assert proc.returncode == 2 and "unknown task 'faucet-clos'; Robomimic tasks: " in proc.stderr

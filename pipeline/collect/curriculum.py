@@ -24,7 +24,8 @@ from tqdm import tqdm
 
 from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, random_policy, run_episode
 from pipeline.collect.scripted import episodes_to_arrays, valid_segment_starts
-from pipeline.envs.metaworld import ENV_VERSION, MetaWorldEnv
+from pipeline.envs import make_env
+from pipeline.envs.metaworld import ENV_VERSION
 
 RANDOM_LEVEL = -1
 
@@ -41,7 +42,7 @@ def competence_schedule(cfg) -> np.ndarray:
 def collect_curriculum(task: str, target_cfg, seed: int) -> tuple[dict[str, np.ndarray], dict]:
     """Episodes of a growing policy plus PEBBLE-like queried segments (the target schema)."""
     cfg = target_cfg.curriculum
-    env = MetaWorldEnv(task, seed=seed, max_steps=target_cfg.episode_length)
+    env = make_env(task, seed, target_cfg.episode_length)  # the task's suite: Meta-World's or one built on it
     rng = np.random.default_rng(seed)
     competence = competence_schedule(cfg)
     plan = [RANDOM_LEVEL] * cfg.random_episodes + list(range(cfg.episodes))

@@ -38,6 +38,7 @@ from tqdm import tqdm
 from pipeline.collect.pebble_reward import RewardEnsemble, disagreement
 from pipeline.collect.scripted import valid_segment_starts
 from pipeline.config import Config, ConfigError, PebbleBudget, resolve_device, to_params
+from pipeline.envs import make_env
 from pipeline.envs.metaworld import ENV_VERSION, MetaWorldEnv
 from pipeline.labels.teacher import pair_labels
 from pipeline.rl.sac import SAC, Batch
@@ -175,8 +176,9 @@ class PebbleRun:
         if self.p.seed_steps + self.p.unsup_steps < self.length:
             raise ConfigError(f"target.pebble.seed_steps + unsup_steps = {self.p.seed_steps + self.p.unsup_steps} "
                               f"is shorter than one segment (target.segment_length = {self.length})")
-        self.env = MetaWorldEnv(task, seed=cfg.seed, max_steps=cfg.target.episode_length)
-        self.eval_env = MetaWorldEnv(task, seed=cfg.seed + EVAL_SEED_OFFSET, max_steps=cfg.target.episode_length)
+        # the task's suite builds the envs (Meta-World's, or one built on its MetaWorldEnv)
+        self.env = make_env(task, cfg.seed, cfg.target.episode_length)
+        self.eval_env = make_env(task, cfg.seed + EVAL_SEED_OFFSET, cfg.target.episode_length)
         self.rng = np.random.default_rng(cfg.seed)
         torch.manual_seed(cfg.seed)
         obs_dim, action_dim = self.env.obs_dim, self.env.action_dim

@@ -7,7 +7,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from pipeline.envs.metaworld import MetaWorldEnv, ScriptedExpert
+from pipeline.envs.metaworld import MetaWorldEnv
 
 
 class Policy(Protocol):
@@ -54,15 +54,22 @@ def random_policy(env: MetaWorldEnv, rng: np.random.Generator) -> np.ndarray:
     return rng.uniform(-1.0, 1.0, env.action_dim).astype(np.float32)
 
 
+def scripted_expert(task: str):
+    """The task's scripted expert (``act(env) -> action``), from its suite: Meta-World's or one built on it."""
+    from pipeline.suites import suite_for
+
+    return suite_for(task).expert(task)
+
+
 def expert_policy(task: str) -> Policy:
-    expert = ScriptedExpert(task)
+    expert = scripted_expert(task)
     return lambda env, rng: expert.act(env)
 
 
 def corrupted_expert(task: str, random_prob: float, hold: int, noise_std: float) -> Policy:
     """The expert whose action is replaced, with probability ``random_prob`` per decision, by a
     uniform random action held for ``hold`` steps; Gaussian noise on the rest."""
-    expert = ScriptedExpert(task)
+    expert = scripted_expert(task)
     state = {"left": 0, "action": None}
 
     def act(env: MetaWorldEnv, rng: np.random.Generator) -> np.ndarray:

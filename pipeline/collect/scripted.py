@@ -12,7 +12,8 @@ from tqdm import tqdm
 
 from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, random_policy, run_episode
 from pipeline.config import ConfigError, TargetConfig
-from pipeline.envs.metaworld import ENV_VERSION, MetaWorldEnv
+from pipeline.envs import make_env
+from pipeline.envs.metaworld import ENV_VERSION
 
 RANDOM_LEVEL = -1  # quality_level of uniform-random episodes
 
@@ -27,7 +28,7 @@ def _plan(cfg: TargetConfig) -> list[int]:
 
 def collect_scripted(task: str, cfg: TargetConfig, seed: int) -> tuple[dict[str, np.ndarray], dict]:
     s = cfg.scripted
-    env = MetaWorldEnv(task, seed=seed, max_steps=cfg.episode_length)
+    env = make_env(task, seed, cfg.episode_length)  # the task's suite: Meta-World's or one built on it
     rng = np.random.default_rng(seed)
     episodes: list[Episode] = []
     plan = _plan(cfg)

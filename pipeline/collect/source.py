@@ -7,7 +7,8 @@ from tqdm import tqdm
 
 from pipeline.collect.rollout import expert_policy, random_policy, run_episode
 from pipeline.config import SourceConfig
-from pipeline.envs.metaworld import ENV_VERSION, MetaWorldEnv
+from pipeline.envs import make_env
+from pipeline.envs.metaworld import ENV_VERSION
 from pipeline.labels.teacher import all_pairs, pair_labels
 
 
@@ -15,7 +16,7 @@ def collect_source(task: str, cfg: SourceConfig, seed: int) -> tuple[dict[str, n
     """Roll out ``M * expert_fraction`` expert and the rest uniform-random trajectories of length H
     and label every pair i < i' with the scripted teacher (1 = the second has the higher return)."""
     num_expert = int(round(cfg.num_trajectories * cfg.expert_fraction))
-    env = MetaWorldEnv(task, seed=seed, max_steps=cfg.segment_length)
+    env = make_env(task, seed, cfg.segment_length)  # the task's suite: Meta-World's or one built on it
     rng = np.random.default_rng(seed)
     expert = expert_policy(task)
     episodes = []

@@ -1,12 +1,12 @@
-"""Environment factories, observation specs and scripted experts."""
+"""Environments, observation specs and scripted experts of the task suites (pipeline/suites)."""
+
+
+class UnknownTaskError(ValueError):
+    """A task name that no suite (or not the suite asked) has."""
 
 
 def make_env(task: str, seed: int, max_steps: int):
-    """A Meta-World or a Robomimic (robosuite) env: both offer reset, step, obs_dim, action_dim, close."""
-    from pipeline.envs.robomimic import RobomimicEnv, is_robomimic_task
+    """A seeded env of any suite's task (its suite's factory): reset, step, reseed, obs_dim, action_dim, close."""
+    from pipeline.suites import suite_for
 
-    if is_robomimic_task(task):
-        return RobomimicEnv(task, seed=seed, max_steps=max_steps)
-    from pipeline.envs.metaworld import MetaWorldEnv
-
-    return MetaWorldEnv(task, seed=seed, max_steps=max_steps)
+    return suite_for(task).make_env(task, seed, max_steps)

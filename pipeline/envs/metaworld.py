@@ -14,6 +14,7 @@ from functools import cache
 
 import numpy as np
 
+from pipeline.envs import UnknownTaskError as _UnknownTask
 
 PAPER_SOURCE_TASKS = ("button-press", "faucet-close")
 PAPER_TARGET_TASKS = ("window-open", "door-close", "drawer-open", "sweep-into")
@@ -28,7 +29,7 @@ GOAL_SLICE = slice(36, 39)  # the last three dims hold the goal position
 warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
 
 
-class UnknownTaskError(ValueError):
+class UnknownTaskError(_UnknownTask):
     """A task name that Meta-World v3 does not have."""
 
 
@@ -78,6 +79,10 @@ class MetaWorldEnv:
         obs, _ = self.env.reset()
         self._t, self._obs = 0, obs.astype(np.float32)
         return self._obs
+
+    def reseed(self, seed: int) -> None:
+        """Make the next reset equal a fresh env of ``seed`` (Meta-World reseeds its placement generator)."""
+        self.env.seed(seed)
 
     def goal_observable_state(self) -> np.ndarray:
         """The current observation with the true goal filled in, for scripted experts only."""

@@ -21,6 +21,8 @@ from functools import cache
 
 import numpy as np
 
+from pipeline.envs import UnknownTaskError
+
 # robosuite logs five warnings at import (optional packages, no private macro file), and its import
 # resets the level of its logger, so a filter (which it leaves alone) drops everything below ERROR
 logging.getLogger("robosuite_logs").addFilter(lambda record: record.levelno >= logging.ERROR)
@@ -44,7 +46,7 @@ ACTION_DIM = 7
 CONTROL_FREQ = 20
 
 
-class UnknownRobomimicTaskError(ValueError):
+class UnknownRobomimicTaskError(UnknownTaskError):
     """A name that is not ``<lift|can|square>-<mh|ph>``."""
 
 
@@ -53,12 +55,8 @@ def robomimic_tasks() -> tuple[str, ...]:
     return tuple(f"{t}-{d}" for t in TASKS for d in DATASET_TYPES)
 
 
-def is_robomimic_task(task: str) -> bool:
-    return task in robomimic_tasks()
-
-
 def check_robomimic_task(task: str) -> str:
-    if not is_robomimic_task(task):
+    if task not in robomimic_tasks():
         raise UnknownRobomimicTaskError(f"unknown Robomimic task {task!r}; valid: {', '.join(robomimic_tasks())}")
     return task
 
