@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass
 
 from pipeline.atomic import atomic_file, atomic_write_text
@@ -162,6 +163,67 @@ def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: 
                  "columns=[]", "ipl_columns=[]", "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}",
                  *point.overrides]
     return overrides + (quick_budget(cfg) if cfg.profile == "quick" else [])
+
+
+# ---- the paper sweep: the paper profile, one experiment per pair -----------------------------------
+
+def hydra_value(value) -> str:
+    """A params value (scalar, list, mapping) in Hydra's override grammar."""
+    import yaml
+
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}: {hydra_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(hydra_value(v) for v in value) + "]"
+    if isinstance(value, bool) or value is None:
+        return {True: "true", False: "false", None: "null"}[value]
+    if isinstance(value, str) and (not re.fullmatch(r"[A-Za-z_][\w./-]*", value) or yaml.safe_load(value) != value):
+        return "'" + value.replace("\\", "\\\\").replace("'", "\\'") + "'"
+    return str(value)
+
+
+def profile_overrides(current: dict, wanted: dict, prefix: str = "", section=None) -> list[str]:
+    """The -S overrides that turn params ``current`` into ``wanted``, by the profiles' merge rule
+    (pipeline/profiles.py): config sections key by key, every other value whole. Hydra merges a
+    mapping assigned to a mapping, so a mapping replaced whole is deleted first (``~key``)."""
+    from pipeline.config import Config
+    from pipeline.profiles import _section
+
+    overrides = []
+    for key, value in wanted.items():
+        old, path, sub = current.get(key), f"{prefix}{key}", _section(section or Config, key)
+        if old == value:
+            continue
+        if sub is not None and isinstance(value, dict) and isinstance(old, dict):
+            overrides += profile_overrides(old, value, f"{path}.", sub)
+        elif isinstance(value, dict):
+            overrides += ([f"~{path}"] if key in current else []) + [f"+{path}={hydra_value(value)}"]
+        else:
+            overrides.append(f"{path}={hydra_value(value)}")
+    return overrides
+
+
+def pair_sweep(current: dict, profile: dict, name: str) -> list[tuple[str, list[str]]]:
+    """(``<name>-<source>-<target>``, -S overrides) of one experiment per pair of a profile's table,
+    applied to params ``current``.
+
+    Each one is the profile with ``sources`` and ``targets`` (and the per-target label counts) cut
+    to its pair, so it trains that pair's columns (IQL and IPL) and the stages they need, nothing
+    of the other pairs. The pairs are the same-suite members of sources x targets, in the order of
+    the results table: for the paper profile 8 Meta-World pairs and square-mh -> can-mh, lift-mh.
+    """
+    import copy
+
+    from pipeline.config import cross_suite
+
+    sweep = []
+    for source, target in [(s, t) for s in profile["sources"] for t in profile["targets"] if not cross_suite(s, t)]:
+        wanted = copy.deepcopy(profile)
+        wanted.update(sources=[source], targets=[target])
+        counts = wanted["labels"]["num_labels_by_target"]
+        wanted["labels"]["num_labels_by_target"] = {k: v for k, v in counts.items() if k == target}
+        sweep.append((f"{name}-{source}-{target}", profile_overrides(current, wanted)))
+    return sweep
 
 
 # ---- the report -----------------------------------------------------------------------------------

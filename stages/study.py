@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import typer
@@ -46,8 +49,8 @@ def _dvc(*args: str, capture: bool = False) -> subprocess.CompletedProcess:
     return subprocess.run(["dvc", *args], check=True, text=True, capture_output=capture)
 
 
-def _check_overrides(params: Path, overrides: list[str], name: str) -> None:
-    """Apply the overrides to a copy of params.yaml and validate it, before DVC queues anything."""
+def _check_overrides(params: Path, overrides: list[str], name: str):
+    """Apply the overrides to a copy of params.yaml and validate it, before DVC queues anything; the config."""
     from dvc.utils.hydra import apply_overrides
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -55,7 +58,7 @@ def _check_overrides(params: Path, overrides: list[str], name: str) -> None:
         shutil.copyfile(params, copy)
         apply_overrides(str(copy), overrides)
         try:
-            load_config(copy)
+            return load_config(copy)
         except ConfigError as err:
             raise ConfigError(f"experiment {name}: {err}") from None
 
@@ -73,6 +76,110 @@ def list_studies() -> None:
         typer.echo(f"{study.name:14s} {study.paper:15s} {study.axis} in {[p.value for p in study.points]}: {', '.join(cells)}")
 
 
+EXECUTOR_OPTION = typer.Option("queue", help="queue: `dvc exp run --queue` on this machine; ray: one Ray task "
+                                           "per experiment, on the cluster at --address (README: Ray cluster)")
+ADDRESS_OPTION = typer.Option(None, help="--executor ray: the cluster's head, e.g. 10.0.0.1:6379 "
+                                         "(default: $RAY_ADDRESS, else the cluster last started here, else a new Ray)")
+GIT_REMOTE_OPTION = typer.Option(None, help="--executor ray: a git remote that every node reaches and that holds "
+                                            "HEAD (default: this repository's path: one machine or a shared file system)")
+DVC_REMOTE_OPTION = typer.Option(None, help="--executor ray: a DVC remote of the committed .dvc/config that the "
+                                            "nodes pull from and push to (default: they share this repository's DVC cache by its path)")
+CPUS_OPTION = typer.Option(None, min=0.01, help="--executor ray: CPUs per experiment (default: the most torch threads its params ask for)")
+GPUS_OPTION = typer.Option(None, min=0, help="--executor ray: GPUs per experiment (default: 1 with device cuda, "
+                                             "or auto on a cluster with GPUs; else 0)")
+RETRIES_OPTION = typer.Option(3, min=0, help="--executor ray: retries of an experiment whose worker or node died")
+
+
+@dataclass(frozen=True)
+class RayOptions:
+    address: str | None
+    git_remote: str | None
+    dvc_remote: str | None
+    cpus: float | None
+    gpus: float | None
+    retries: int
+
+
+def _submit(experiments: list[tuple[str, list[str]]], params: Path, executor: str, ray_options: RayOptions,
+            replace: bool, dry_run: bool, start: bool, jobs: int, report_hint: str) -> None:
+    """Run the experiments (name, -S overrides) through `dvc queue` or as Ray tasks."""
+    if executor not in ("queue", "ray"):
+        raise typer.BadParameter(f"--executor {executor!r}: expected queue or ray")
+    configs = [_check_overrides(params, overrides, exp) for exp, overrides in experiments]
+    if executor == "ray":
+        return _submit_to_ray(experiments, configs, ray_options, replace, dry_run, report_hint)
+    done = set() if dry_run else existing_experiments()
+    for exp, overrides in experiments:
+        command = ["exp", "run", "--queue", "--name", exp] + [arg for o in overrides for arg in ("-S", o)]
+        if dry_run:
+            typer.echo("dvc " + " ".join(f"'{a}'" if " " in a or "{" in a else a for a in command))
+            continue
+        if exp in done and not replace:
+            typer.echo(f"{exp}: exists already, skipped (--replace requeues it)")
+            continue
+        if exp in done:
+            _dvc("exp", "remove", exp)
+        _dvc(*command)
+    if start and not dry_run:
+        _dvc("queue", "start", "--jobs", str(jobs))
+        typer.echo(f"started {jobs} worker(s); `dvc queue status` to follow, then {report_hint}")
+
+
+def _submit_to_ray(experiments: list[tuple[str, list[str]]], configs: list, opts: RayOptions, replace: bool,
+                   dry_run: bool, report_hint: str) -> None:
+    """One Ray task per experiment, each `dvc exp run` in a clone of HEAD; exit 1 if one failed, 130 on Ctrl-C."""
+    from pipeline.executors import Experiment, Origin, pull_experiment, run_on_ray, task_resources, uncommitted_changes
+
+    tasks = []
+    for (exp, overrides), cfg in zip(experiments, configs):
+        cpus, gpus = task_resources(cfg)
+        tasks.append(Experiment(exp, tuple(overrides), opts.cpus or cpus, gpus if opts.gpus is None else opts.gpus))
+    if dry_run:
+        for task in tasks:
+            typer.echo(f"ray task ({task.describe()}): " + shlex.join(["dvc", "exp", "run", "--name", task.name,
+                                                                        *[a for o in task.overrides for a in ("-S", o)]]))
+        return
+    repo = Path(_git_out("rev-parse", "--show-toplevel"))
+    commit = _git_out("rev-parse", "HEAD")
+    read, others = uncommitted_changes(repo)
+    if read:
+        raise ConfigError(f"uncommitted changes to {', '.join(read[:5])}: the Ray workers run commit {commit[:7]}, "
+                          "commit them first")
+    if others:
+        typer.echo(f"note: {len(others)} changed file(s) that no stage reads are not in commit {commit[:7]}: "
+                   f"{', '.join(others[:3])}", err=True)
+    done = existing_experiments()
+    for task in [t for t in tasks if t.name in done]:
+        if not replace:
+            typer.echo(f"{task.name}: exists already, skipped (--replace runs it again)")
+            tasks.remove(task)
+            continue
+        _dvc("exp", "remove", task.name)
+        if opts.git_remote:  # the workers' origin may hold it too (an error if not: no matter)
+            subprocess.run(["dvc", "exp", "remove", "--git-remote", opts.git_remote, task.name], capture_output=True)
+    if not tasks:
+        return
+    cache_dir = None if opts.dvc_remote else _dvc("cache", "dir", capture=True).stdout.strip()
+    origin = Origin(opts.git_remote or str(repo), commit, cache_dir=cache_dir, dvc_remote=opts.dvc_remote)
+    try:
+        outcomes = run_on_ray(tasks, origin, opts.address, typer.echo, max_retries=opts.retries)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    if opts.git_remote:  # the workers pushed to the shared remote: bring the experiments here
+        for outcome in outcomes:
+            if outcome.status != "failed":
+                pull_experiment(opts.git_remote, outcome.name, opts.dvc_remote, repo)
+    failed = [o.name for o in outcomes if o.status == "failed"]
+    typer.echo(f"{len(outcomes) - len(failed)} experiment(s) done, {len(failed)} failed{': ' if failed else ''}"
+               f"{', '.join(failed)}; next: {report_hint}")
+    if failed:
+        sys.exit(1)
+
+
+def _git_out(*args: str) -> str:
+    return subprocess.run(["git", *args], check=True, text=True, capture_output=True).stdout.strip()
+
+
 @study_app.command()
 def queue(
     name: str = typer.Argument(..., help=f"one of {', '.join(STUDIES)}"),
@@ -82,6 +189,13 @@ def queue(
     jobs: int = typer.Option(1, min=1, help="parallel queue workers with --start (one per free core)"),
     replace: bool = typer.Option(False, help="remove and requeue experiments of this study that exist already"),
     dry_run: bool = typer.Option(False, help="print the `dvc exp run` commands only"),
+    executor: str = EXECUTOR_OPTION,
+    address: str = ADDRESS_OPTION,
+    git_remote: str = GIT_REMOTE_OPTION,
+    dvc_remote: str = DVC_REMOTE_OPTION,
+    cpus: float = CPUS_OPTION,
+    gpus: float = GPUS_OPTION,
+    retries: int = RETRIES_OPTION,
     params: Path = PARAMS_OPTION,
 ) -> None:
     """Queue one DVC experiment per point of study NAME (the quick profile adds a small evaluation budget)."""
@@ -89,24 +203,37 @@ def queue(
         study = _study(name)
         pairs = _pairs(study, pair, params)
         cfg = load_config(params)
-        done = set() if dry_run else existing_experiments()
-        for point in study.points:
-            exp = study.experiment_name(point)
-            overrides = point_overrides(study, point, pairs, seeds, cfg)
-            _check_overrides(params, overrides, exp)
-            command = ["exp", "run", "--queue", "--name", exp] + [arg for o in overrides for arg in ("-S", o)]
-            if dry_run:
-                typer.echo("dvc " + " ".join(f"'{a}'" if " " in a or "{" in a else a for a in command))
-                continue
-            if exp in done and not replace:
-                typer.echo(f"{exp}: exists already, skipped (--replace requeues it)")
-                continue
-            if exp in done:
-                _dvc("exp", "remove", exp)
-            _dvc(*command)
-        if start and not dry_run:
-            _dvc("queue", "start", "--jobs", str(jobs))
-            typer.echo(f"started {jobs} worker(s); `dvc queue status` to follow, then `pearl study report {name}`")
+        experiments = [(study.experiment_name(point), point_overrides(study, point, pairs, seeds, cfg)) for point in study.points]
+        _submit(experiments, params, executor, RayOptions(address, git_remote, dvc_remote, cpus, gpus, retries),
+                replace, dry_run, start, jobs, f"`pearl study report {name}`")
+
+
+@study_app.command()
+def sweep(
+    profile: str = typer.Argument(..., help="a profile of profiles/, e.g. paper"),
+    start: bool = typer.Option(False, help="--executor queue: also start the queue (`dvc queue start -j JOBS`)"),
+    jobs: int = typer.Option(1, min=1, help="parallel queue workers with --start"),
+    replace: bool = typer.Option(False, help="remove and run again the experiments that exist already"),
+    dry_run: bool = typer.Option(False, help="print the experiments only"),
+    executor: str = EXECUTOR_OPTION,
+    address: str = ADDRESS_OPTION,
+    git_remote: str = GIT_REMOTE_OPTION,
+    dvc_remote: str = DVC_REMOTE_OPTION,
+    cpus: float = CPUS_OPTION,
+    gpus: float = GPUS_OPTION,
+    retries: int = RETRIES_OPTION,
+    params: Path = PARAMS_OPTION,
+) -> None:
+    """Split profile PROFILE into one DVC experiment per pair of its table (the paper: 8 Meta-World + 2
+    Robomimic), each training that pair's columns, named <profile>-<source>-<target>."""
+    from pipeline.config import load_params
+    from pipeline.profiles import profile_params
+    from pipeline.studies import pair_sweep
+
+    with friendly_errors():
+        experiments = pair_sweep(load_params(params), profile_params(profile), profile)
+        _submit(experiments, params, executor, RayOptions(address, git_remote, dvc_remote, cpus, gpus, retries),
+                replace, dry_run, start, jobs, "`dvc exp show`")
 
 
 @study_app.command("report")
@@ -169,6 +296,7 @@ def label_accuracy(
     data_dir: Path = typer.Option(Path("data/label-accuracy"), help="cache of the collected stores (delete after a collector change)"),
     out: Path = typer.Option(Path("reports/studies/label-accuracy"), help="writes <out>.md and <out>.json"),
     append: bool = typer.Option(False, help="keep the rows of an existing <out>.json, replacing those measured again"),
+    data_tag: str = typer.Option("", help="appended to each row's data recipe, e.g. '-ramp0.5' for a curriculum variant in --params"),
     params: Path = PARAMS_OPTION,
 ) -> None:
     """Label accuracy of every paper pair x method x seed x data recipe (no training; params: the rest)."""
@@ -198,12 +326,15 @@ def label_accuracy(
         rows = run_harness(load_params(params), plan, lambda r: typer.echo(
             f"{r['data']} seed {r['seed']} {r['source']}->{r['target']} {r['method']}: "
             f"accuracy {r['accuracy'] if r['accuracy'] is None else round(r['accuracy'], 3)}, {r['seconds']:.1f} s"))
-        if append and out.with_suffix(".json").is_file():
-            rows = merge_rows(json.loads(out.with_suffix(".json").read_text())["rows"], rows)
+        rows = [{**r, "data": r["data"] + data_tag} for r in rows]
+        # <out>.json, not with_suffix: an out such as reports/ramp0.5 keeps its whole name
+        json_path, md_path = out.parent / f"{out.name}.json", out.parent / f"{out.name}.md"
+        if append and json_path.is_file():
+            rows = merge_rows(json.loads(json_path.read_text())["rows"], rows)
         out.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out.with_suffix(".json"), json.dumps({"default_method": DEFAULT_ALIGNER, "rows": rows}, indent=1) + "\n")
-        atomic_write_text(out.with_suffix(".md"), markdown(rows, DEFAULT_ALIGNER))
-        typer.echo(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.json')}")
+        atomic_write_text(json_path, json.dumps({"default_method": DEFAULT_ALIGNER, "rows": rows}, indent=1) + "\n")
+        atomic_write_text(md_path, markdown(rows, DEFAULT_ALIGNER))
+        typer.echo(f"wrote {md_path} and {json_path}")
 
 
 def _variant(text: str) -> tuple[str, str, dict]:
