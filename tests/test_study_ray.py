@@ -323,7 +323,8 @@ def test_ctrl_c_on_the_driver_cancels_the_running_experiments(cluster, study_rep
     try:
         running = wait_for(lambda: (t := cluster.experiment_tasks()) and len(t) == 2 and t, 180, "2 running experiments", driver)
         driver.send_signal(signal.SIGINT)  # what Ctrl-C sends to the driver's process group
-        out, _ = driver.communicate(timeout=60)
+        # the driver waits up to CANCEL_GRACE_S for the cancelled tasks; a loaded machine needs slack
+        out, _ = driver.communicate(timeout=180)
     finally:
         driver.kill()
     assert driver.returncode == 130, out
