@@ -23,7 +23,7 @@ def _measure(seeds: int, steps: int, batch: int, embed: int, threads: int, queue
     import numpy as np
     import torch
 
-    from pipeline.config import PTConfig, RPTConfig, SemiConfig, resolve_device
+    from pipeline.config import load_config, resolve_device
     from pipeline.reward.train import _Batches, pair_loss
     from pipeline.reward.train import PreferenceData, architecture
     from pipeline.reward.transformer import SeedEnsemble, build_model
@@ -36,15 +36,16 @@ def _measure(seeds: int, steps: int, batch: int, embed: int, threads: int, queue
     data = PreferenceData(rng.normal(size=(k, h, 39)).astype(np.float32), rng.normal(size=(k, h, 4)).astype(np.float32),
                           np.zeros(k), rng.integers(0, k, 1000), rng.integers(0, k, 1000),
                           rng.integers(0, 2, 1000).astype(np.float32), np.zeros(1000, np.float32))
-    pt = PTConfig(embed_dim=embed, pref_attn_dim=embed, batch_size=batch)
+    cfg = load_config(Path("profiles/quick.yaml"))  # the quick profile, resized by the flags
+    pt = cfg.pt.model_copy(update={"embed_dim": embed, "pref_attn_dim": embed, "batch_size": batch})
     ids = list(range(seeds))
-    ens = SeedEnsemble([build_model(architecture("pt", pt, RPTConfig(), 39, 4, h), s) for s in ids], device)
+    ens = SeedEnsemble([build_model(architecture("pt", pt, cfg.rpt, 39, 4, h), s) for s in ids], device)
     batches = _Batches(data, ids, device)
     opt = torch.optim.AdamW(list(ens.params.values()), lr=1e-4)
     pairs = torch.as_tensor(rng.integers(0, 1000, size=(seeds, batch)), device=device)
 
     def step() -> None:
-        loss = pair_loss(ens, batches, pairs, "pt", RPTConfig(), SemiConfig(), training=True)["loss"].sum()
+        loss = pair_loss(ens, batches, pairs, "pt", cfg.rpt, cfg.pt_semi, training=True)["loss"].sum()
         opt.zero_grad()
         loss.backward()
         opt.step()
