@@ -49,9 +49,12 @@ def rpt_loss(
     (the reparameterisation trick, so gradients reach both branches). The entropy floor is averaged
     over all 2B segments of the batch.
     """
+    # ALGO LOGIC (PEARL Eq. 7): Bradley-Terry CE on the segments' reward means
     ce_mean = preference_ce(aggregate(mean[0], how), aggregate(mean[1], how), label)
+    # ALGO LOGIC (Eq. 8-9): CE on K reparameterised reward samples, mean + sigma * noise
     sampled = [aggregate(m.unsqueeze(-3) + torch.exp(0.5 * v).unsqueeze(-3) * e, how) for m, v, e in zip(mean, log_var, noise)]
     ce_samples = preference_ce(sampled[0], sampled[1], label.unsqueeze(-2)).mean(-1)  # mean over K
+    # ALGO LOGIC (Eq. 10): the entropy floor max(0, eta - h), then the weighted sum
     entropy = torch.stack([segment_entropy(v, entropy_reduction) for v in log_var], dim=-1)  # (..., B, 2)
     floor = F.relu(eta - entropy).flatten(-2).mean(-1)
     total = ce_mean + lambda_ * ce_samples + alpha * floor

@@ -212,11 +212,13 @@ class BatchedIQL(nn.Module):
         obs_act = repeat_members(torch.cat([obs, act], -1), 2)
         target_q = self.target_critic(obs_act).view(n, 2, -1).min(dim=1).values  # (S, B)
 
+        # ALGO LOGIC (IQL Eq. 5): expectile regression of V(s) on the target critics' min Q(s, a)
         grads, (_, value_loss) = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q)
         self.value_opt.apply(list(grads.values()))
 
         # the updated value, on s and s' in one pass
         value, next_value = self.value(torch.cat([obs, next_obs], 1)).squeeze(-1).split(batch, dim=1)
+        # ALGO LOGIC (IQL Eq. 7): advantage weights exp(beta (Q - V)), clipped; (Eq. 6): TD target r + gamma V(s')
         adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
         target = rew + cfg.discount * mask * next_value
         (grads, log_std_grad), (_, actor_loss) = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
@@ -226,6 +228,7 @@ class BatchedIQL(nn.Module):
         grads, (_, critic_loss) = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
         self.critic_opt.apply(list(grads.values()))
 
+        # ALGO LOGIC: Polyak-averaged target critics (the rest of the step is batching over seeds)
         torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
         # the weights' spread says whether IQL has left behaviour cloning (all weights ~1) yet
         return {"value_loss": value_loss, "actor_loss": actor_loss, "critic_loss": critic_loss, "adv_weight": adv_weight.mean(1),
