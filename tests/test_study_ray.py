@@ -274,9 +274,16 @@ def cluster():
         shutil.rmtree(root, ignore_errors=True)
 
 
+def _interruptible() -> None:
+    # a shell without job control starts background jobs with SIGINT ignored, and Python keeps an
+    # ignored SIGINT ignored: give the driver the disposition a terminal's Ctrl-C finds
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def queue_on(cluster: Cluster, repo: Path, *options: str) -> subprocess.Popen:
     return subprocess.Popen(["pearl", "study", "queue", STUDY, "--executor", "ray", "--address", cluster.address, *options],
-                            cwd=repo, env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            cwd=repo, env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=_interruptible)
 
 
 def wait_for(condition, timeout: float, what: str, driver: subprocess.Popen):
