@@ -274,16 +274,20 @@ def cluster():
         shutil.rmtree(root, ignore_errors=True)
 
 
-def _interruptible() -> None:
-    # a shell without job control starts background jobs with SIGINT ignored, and Python keeps an
-    # ignored SIGINT ignored: give the driver the disposition a terminal's Ctrl-C finds
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+@pytest.fixture(scope="module", autouse=True)
+def interruptible():
+    """A shell without job control (CI scripts, `nohup ... &`) starts background jobs with SIGINT
+    ignored, and every child inherits that: the driver would never see Ctrl-C and the Ray workers
+    never see ray.cancel's interrupt. A handler in this process is reset to the default in every
+    child it starts (`ray start`, the driver), as a terminal's Ctrl-C finds them."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
 
 
 def queue_on(cluster: Cluster, repo: Path, *options: str) -> subprocess.Popen:
     return subprocess.Popen(["pearl", "study", "queue", STUDY, "--executor", "ray", "--address", cluster.address, *options],
-                            cwd=repo, env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            preexec_fn=_interruptible)
+                            cwd=repo, env=cluster.env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def wait_for(condition, timeout: float, what: str, driver: subprocess.Popen):
