@@ -26,6 +26,8 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/validate.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/validate.py
     params:
       - params.yaml:        # every key
     outs:
@@ -50,6 +52,8 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/source.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/source.py
       - pipeline/collect/__init__.py
       - pipeline/collect/metaworld.py         # the suites' collectors (pipeline/suites/collect.py imports
       - pipeline/collect/robomimic.py         # them all: the target collectors below come with them)
@@ -90,6 +94,8 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/target.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/target.py
       - pipeline/collect/__init__.py
       - pipeline/collect/metaworld.py         # the suites' collectors (pipeline/suites/collect.py imports
       - pipeline/collect/robomimic.py         # them all: the source collectors below come with them)
@@ -147,6 +153,8 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/labels.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/labels.py
       - pipeline/labels
       - pipeline/collect/__init__.py
       - pipeline/collect/rollout.py   # random_prior / cpa_rank roll the target env out (label-free anchors)
@@ -169,7 +177,7 @@ stages:
       column: ${columns}
     cmd: >-
       pearl reward --labels data/labels/${item.source}-${item.target}-${item.column.labels}.zarr
-      --target data/target/${item.target}.zarr --model ${item.column.reward} --seeds ${item.column.seeds}
+      --target data/target/${item.target}.zarr --model ${item.column.reward} --num-seeds ${item.column.seeds}
       --out data/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward} --metrics reports/rewards/${item.source}-${item.target}-${item.column.labels}-${item.column.reward}.json
     deps:
       - data/labels/${item.source}-${item.target}-${item.column.labels}.zarr
@@ -187,6 +195,8 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/reward.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/reward.py
       - pipeline/not_applicable.py
       - pipeline/reward
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -206,7 +216,7 @@ stages:
     do:
       cmd: >-
         pearl reward --labels data/labels/${item.source}-${item.target}-${item.labels}.zarr
-        --target data/target/${item.target}.zarr --model ${item.reward} --seeds ${item.seeds}
+        --target data/target/${item.target}.zarr --model ${item.reward} --num-seeds ${item.seeds}
         --out data/rewards/${key} --metrics reports/rewards/${key}.json
       deps:
         - data/labels/${item.source}-${item.target}-${item.labels}.zarr
@@ -224,6 +234,8 @@ stages:
         - pipeline/envs
         - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/reward.py
+        - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+        - pipeline/runners/reward.py
         - pipeline/not_applicable.py
         - pipeline/reward
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -262,6 +274,10 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/policy.py
+      - pipeline/rl/updates.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/policy.py
+      - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
@@ -303,6 +319,10 @@ stages:
         - pipeline/envs
         - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/policy.py
+        - pipeline/rl/updates.py
+        - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+        - pipeline/runners/policy.py
+        - pipeline/runners/policy_folder.py
         - pipeline/not_applicable.py
         - pipeline/evaluate.py
         - pipeline/rl/__init__.py
@@ -343,6 +363,10 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/evaluate.py
+      - pipeline/rl/updates.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/evaluate.py
+      - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
@@ -377,6 +401,10 @@ stages:
         - pipeline/envs
         - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/evaluate.py
+        - pipeline/rl/updates.py
+        - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+        - pipeline/runners/evaluate.py
+        - pipeline/runners/policy_folder.py
         - pipeline/not_applicable.py
         - pipeline/evaluate.py
         - pipeline/rl/__init__.py
@@ -416,6 +444,11 @@ stages:
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/policy.py
       - stages/evaluate.py
+      - pipeline/rl/updates.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/evaluate.py
+      - pipeline/runners/policy.py
+      - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
       - pipeline/rl/__init__.py
@@ -468,6 +501,11 @@ stages:
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/ipl.py
       - stages/evaluate.py
+      - pipeline/rl/updates.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/evaluate.py
+      - pipeline/runners/ipl.py
+      - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -519,6 +557,11 @@ stages:
         - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
         - stages/ipl.py
         - stages/evaluate.py
+        - pipeline/rl/updates.py
+        - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+        - pipeline/runners/evaluate.py
+        - pipeline/runners/ipl.py
+        - pipeline/runners/policy_folder.py
         - pipeline/not_applicable.py
         - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -545,10 +588,10 @@ stages:
             x: step
             y: success_mean
 
-  similarity:           # task similarity of every source x target pair vs its CPA accuracy (paper App. F.1)
+  task-similarity:      # task similarity of every source x target pair vs its CPA accuracy (paper App. F.1)
     cmd: >-
-      pearl similarity --stores-dir data --labels-dir reports/labels
-      --out reports/similarity.json --markdown reports/similarity.md
+      pearl task-similarity --stores-dir data --labels-dir reports/labels
+      --out reports/task_similarity.json --markdown reports/task_similarity.md
     deps:
       - data/source
       - data/target
@@ -565,18 +608,20 @@ stages:
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
-      - stages/similarity.py
-      - pipeline/similarity.py
+      - stages/task_similarity.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/task_similarity.py
+      - pipeline/task_similarity.py
     params:
       - seed
       - sources
       - targets
-      - similarity
+      - task_similarity
     metrics:
-      - reports/similarity.json:
+      - reports/task_similarity.json:
           cache: false
     outs:
-      - reports/similarity.md:
+      - reports/task_similarity.md:
           cache: false
 
   report:               # reports/results.{md,json}: Table 1 layout, ours beside the paper's; intervals over seeds
@@ -586,7 +631,7 @@ stages:
       - reports/rewards   # reward-model oracle accuracy, for the Spearman line
       - reports/labels
       - reports/curves    # the learning-curve plot
-      - reports/similarity.md
+      - reports/task_similarity.md
       - reports/paper_results.json
       - stages/__init__.py
       - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
@@ -601,6 +646,8 @@ stages:
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/report.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/report.py
       - pipeline/report.py
       - pipeline/stats.py   # the bootstrap intervals, IQM, P(improvement), Spearman
       - pipeline/labels       # the registry: each label method's kind and column name (it names every builder)

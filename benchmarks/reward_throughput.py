@@ -45,7 +45,7 @@ def _measure(seeds: int, steps: int, batch: int, embed: int, threads: int, queue
     pairs = torch.as_tensor(rng.integers(0, 1000, size=(seeds, batch)), device=device)
 
     def step() -> None:
-        loss = pair_loss(ens, batches, pairs, "pt", cfg.rpt, cfg.pt_semi, training=True)["loss"].sum()
+        loss = pair_loss(ens, batches, pairs, "pt", {"pt": cfg.pt, "rpt": cfg.rpt, "pt_semi": cfg.pt_semi}, training=True)["loss"].sum()
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -535,7 +535,7 @@ class VAEConfig(Section):
     beta: float = Field(ge=0.0, le=100.0, description="weight of the KL term")
 
 
-class SimilarityConfig(Section):
+class TaskSimilarityConfig(Section):
     """Task-similarity measures between a source and a target (paper Appendix F.1)."""
 
     max_transitions: int = Field(ge=10, le=10_000_000, description="transitions subsampled per task")
@@ -569,7 +569,7 @@ class Config(Section):
     eval: EvalConfig
     video: VideoConfig
     control: ControlConfig
-    similarity: SimilarityConfig
+    task_similarity: TaskSimilarityConfig
     # the results table: every column on every same-suite pair of sources x targets (DVC matrix
     # axes), plus extra cells by name (DVC foreach axes; the studies use these)
     columns: tuple[ColumnConfig, ...] = Field(description="IQL columns (a reward model's rewards): {labels, reward, policy: iql, seeds}")

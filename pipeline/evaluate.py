@@ -112,7 +112,7 @@ def torch_policy(act: Callable[[torch.Tensor], torch.Tensor], device: str) -> Ba
     return policy
 
 
-def random_policy(action_dim: int, seed: int) -> BatchPolicy:
+def uniform_random_batch_policy(action_dim: int, seed: int) -> BatchPolicy:
     """Uniform random actions: the floor every learned policy must beat."""
     rng = np.random.default_rng(seed)
     return lambda obs: rng.uniform(-1.0, 1.0, (*obs.shape[:2], action_dim)).astype(np.float32)

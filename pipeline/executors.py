@@ -312,7 +312,7 @@ def task_resources(cfg) -> tuple[float, float | None]:
     torch's default, counts as 1: Ray sets OMP_NUM_THREADS to the task's CPUs, and torch follows
     it). GPUs: 1 with ``device: cuda``, 0 with cpu, None (1 if the cluster has GPUs) with auto.
     """
-    threads = (cfg.iql.threads, cfg.ipl.threads, cfg.pt.threads, cfg.similarity.threads, cfg.target.pebble.cpu_threads)
+    threads = (cfg.iql.threads, cfg.ipl.threads, cfg.pt.threads, cfg.task_similarity.threads, cfg.target.pebble.cpu_threads)
     return float(max(1, *threads)), {"cuda": 1.0, "cpu": 0.0}.get(cfg.device)
 
 

@@ -393,9 +393,9 @@ def build_outputs(cfg, reports: Path, paper: dict[str, Any]) -> tuple[str, dict[
         "",
         label_table(cfg, reports),
     ]
-    similarity = reports / "similarity.md"
-    if similarity.is_file():  # the similarity stage's table, under this report's heading
-        body = similarity.read_text().split("\n", 1)[1].strip()
+    task_similarity = reports / "task_similarity.md"
+    if task_similarity.is_file():  # the task-similarity stage's table, under this report's heading
+        body = task_similarity.read_text().split("\n", 1)[1].strip()
         parts += ["", "## Task similarity vs CPA accuracy (paper App. F.1)", "", body]
     if curves_png:
         parts += ["", "## Learning curves", "", f"![learning curves]({curves_png.relative_to(reports)})"]

@@ -130,7 +130,7 @@ STUDIES: dict[str, Study] = {study.name: study for study in (
     Study("task-similarity", "Task similarity (RBM reconstruction error, JSD, VAE latent distance) vs CPA accuracy",
           "App. F.1", "pairs", (Point("meta-world", (), ()),), METAWORLD_PAIRS, required_labels=("cpa",),
           all_pairs_in_quick=True, notes="No policy is trained: the experiment collects the 8 pairs' datasets, labels them "
-          "with CPA and runs the similarity stage."),
+          "with CPA and runs the task-similarity stage."),
 )}
 
 
@@ -248,8 +248,12 @@ def experiments_from_exp_show(rows: list[dict]) -> dict[str, dict]:
     return found
 
 
+TASK_SIMILARITY_REPORT = "reports/task_similarity.json"
+
+
 def similarity_rows(experiments: dict[str, dict], study: Study, read_file=None) -> list[dict]:
-    """The similarity stage's per-pair rows (reports/similarity.json) of the study's experiment.
+    """The task-similarity stage's per-pair rows (reports/task_similarity.json; reports/similarity.json
+    in experiments run before issue 16 renamed it) of the study's experiment.
 
     `dvc exp show` drops lists from metrics, so the whole file is read from the experiment's commit
     with ``read_file(rev, path)`` when given (the metric is git-tracked, `cache: false`).
@@ -259,9 +263,12 @@ def similarity_rows(experiments: dict[str, dict], study: Study, read_file=None) 
     if exp is None:
         return []
     if read_file is not None:
-        report = json.loads(read_file(exp["rev"], "reports/similarity.json"))
+        try:
+            report = json.loads(read_file(exp["rev"], TASK_SIMILARITY_REPORT))
+        except Exception:  # an experiment from before the rename
+            report = json.loads(read_file(exp["rev"], "reports/similarity.json"))
     else:
-        report = exp["metrics"].get("reports/similarity.json", {})
+        report = exp["metrics"].get(TASK_SIMILARITY_REPORT) or exp["metrics"].get("reports/similarity.json", {})
     return [dict(row, experiment=name) for row in report.get("pairs", [])] + [{"pearson": report.get("pearson", {})}]
 
 

@@ -51,7 +51,7 @@ pt:                     # paper Table 3
   relabel_batch: 1024
   threads: 0            # torch CPU threads (0 = all)
 
-similarity:
+task_similarity:
   max_transitions: 100000  # (s, a, s') transitions subsampled per task
   rbm:
     steps: 5000

@@ -247,7 +247,7 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
 control:                # control@<target>: IQL on a constant reward, the no-preference baseline
   seeds: 5
 
-similarity:             # similarity: task similarity of every source x target pair (paper App. F.1, `pearl similarity`)
+task_similarity:        # task similarity of every source x target pair (paper App. F.1, `pearl task-similarity`)
   max_transitions: 5000  # (s, a, s') transitions subsampled per task
   holdout_fraction: 0.2 # source transitions kept out of the RBM: the JSD's reference error distribution
   std_floor: 0.01       # per-channel std floor when standardising (constant channels, e.g. a fixed goal)

@@ -11,9 +11,9 @@ from stages.policy import policy
 from stages.profile import profile
 from stages.report import report
 from stages.reward import reward
-from stages.similarity import similarity
 from stages.source import source
 from stages.study import study_app
+from stages.task_similarity import task_similarity
 from stages.target import target
 from stages.validate import validate
 
@@ -44,7 +44,7 @@ app.command()(policy)
 app.command()(ipl)
 app.command()(evaluate)
 app.command()(report)
-app.command()(similarity)
+app.command()(task_similarity)
 app.add_typer(study_app, name="study")
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ def config(params: Path) -> Config:
     return load_config(params)
 
 
-def select_seeds(base_seed: int, seeds: str | None, num_seeds: int | None, default: list[int]) -> list[int]:
+def select_seeds(base_seed: int, seeds: str | None, num_seeds: int | None, default: list[int] | None) -> list[int] | None:
     """The seeds a stage trains: ``--num-seeds N`` (base_seed..base_seed+N-1), else ``--seeds``, else ``default``."""
     if num_seeds:
         return [base_seed + i for i in range(num_seeds)]

@@ -3,13 +3,10 @@ intervals over seeds; reports/results.json, the same numbers for machines."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import typer
 
-from pipeline.atomic import atomic_write_text
-from pipeline.report import build_outputs
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
 
@@ -23,9 +20,8 @@ def report(
     """Write the results table with 95% intervals, IQM, P(> control) and the Spearman line, label
     accuracies, learning-curve plot and video links (params: columns,
     ipl_columns, runs, ipl_runs, sources, targets, labels.methods, eval.episodes, profile)."""
+    from pipeline.runners.report import ReportPaths, run
+
     with friendly_errors():
         cfg = config(params)
-        text, record = build_outputs(cfg, reports, json.loads(paper.read_text()))
-        atomic_write_text(out_json, json.dumps(record, indent=1, ensure_ascii=False) + "\n")
-        atomic_write_text(out, text)
-        typer.echo(text)
+        typer.echo(run(cfg, ReportPaths(reports, paper, out, out_json)))

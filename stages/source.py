@@ -6,8 +6,6 @@ from pathlib import Path
 
 import typer
 
-from pipeline.artifacts import write_store
-from pipeline.suites.collect import collect_source
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
 
@@ -18,8 +16,8 @@ def source(
 ) -> None:
     """Collect the source preference dataset of TASK with its suite's collector (params: seed, source;
     robomimic for Robomimic tasks)."""
+    from pipeline.runners.source import SourcePaths, run
+
     with friendly_errors():
         cfg = config(params)
-        arrays, attrs = collect_source(task, cfg)
-        path = write_store(out or Path(f"data/source/{task}.zarr"), "source", arrays, attrs)
-        typer.echo(f"wrote {path}: returns {arrays['returns'].round(1).tolist()}")
+        typer.echo(run(cfg, SourcePaths(task, out or Path(f"data/source/{task}.zarr"))))

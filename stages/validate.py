@@ -14,8 +14,6 @@ import typer
 
 from stages.common import PARAMS_OPTION, config, friendly_errors
 
-MARKER = "params validated\n"  # constant: a valid edit must not rerun the stages that depend on it
-
 
 def validate(
     out: Path = typer.Option(None, help="marker file written when the params are valid (the DVC stage's output)"),
@@ -23,10 +21,7 @@ def validate(
 ) -> None:
     """Validate the params file (types, ranges, names, cross-key checks) and do nothing else."""
     with friendly_errors():
-        from pipeline.atomic import atomic_write_text
+        from pipeline.runners.validate import ValidatePaths, run
 
         cfg = config(params)
-        if out is not None:
-            atomic_write_text(out, MARKER)
-        typer.echo(f"{params}: valid ({len(cfg.sources)} sources, {len(cfg.targets)} targets, "
-                   f"{len(cfg.labels.methods)} label methods)")
+        typer.echo(run(cfg, ValidatePaths(params, out)))

@@ -83,7 +83,7 @@ def work(tmp_path_factory) -> Path:
 
 def reward(work: Path, params: str = "params.yaml", fault: str | None = None) -> subprocess.CompletedProcess:
     return pearl(work, "reward", "--labels", "data/labels/l.zarr", "--target", "data/target/window-open.zarr",
-                 "--seeds", "2", "--out", "data/rewards/run", "--metrics", "reports/rewards/run.json",
+                 "--num-seeds", "2", "--out", "data/rewards/run", "--metrics", "reports/rewards/run.json",
                  "--params", params, fault=fault)
 
 
@@ -138,7 +138,7 @@ def test_reward_rerun_after_a_kill_succeeds_and_leaves_nothing_behind(work):
 
 @pytest.mark.parametrize("fault", ["writing:policy.pt", "built:run", "swapping:run"])
 def test_killed_policy_stage_keeps_the_previous_policy_whole(work, fault):
-    from pipeline.rl.iql import read_policy
+    from pipeline.runners.policy_folder import read_policy
 
     folder = work / "data/policies/run"
     if not folder.exists():
@@ -154,7 +154,7 @@ def test_killed_policy_stage_keeps_the_previous_policy_whole(work, fault):
 
 
 def test_policy_rerun_after_a_kill_succeeds_and_leaves_nothing_behind(work):
-    from pipeline.rl.iql import read_policy
+    from pipeline.runners.policy_folder import read_policy
 
     ok(policy(work))
     assert policy(work, seeds="1", fault="writing:policy.pt").returncode == KILLED

@@ -118,7 +118,7 @@ def labels_cmd(tiny: Path, tmp: Path, params: Path | None = None, target: Path |
 def reward_cmd(tiny: Path, tmp: Path, params: Path | None = None, labels: Path | None = None,
                target: Path | None = None) -> list:
     return ["reward", "--labels", labels or tiny / "labels.zarr", "--target", target or tiny / "target.zarr",
-            "--model", "pt", "--seeds", 1, "--out", tmp / "rewards", "--metrics", tmp / "r.json",
+            "--model", "pt", "--num-seeds", 1, "--out", tmp / "rewards", "--metrics", tmp / "r.json",
             "--params", params or tiny / "params.yaml"]
 
 

@@ -32,7 +32,7 @@ def test_empty_params_file_lists_every_missing_key(tmp_path):
         load_config(empty)
     lines = str(info.value).splitlines()
     required = [name for name, field in Config.model_fields.items() if field.is_required()]
-    assert {"profile", "seed", "sources", "targets", "source", "target", "pt", "iql", "similarity"} <= set(required)
+    assert {"profile", "seed", "sources", "targets", "source", "target", "pt", "iql", "task_similarity"} <= set(required)
     assert lines[0].startswith(f"{empty}: {len(required)} missing key(s)")
     assert lines[1:] == [f"  {key}: missing" for key in required]  # one line per key, all of them
 

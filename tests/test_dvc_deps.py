@@ -233,7 +233,8 @@ def test_closure_follows_lazy_imports_and_finds_the_gaps_of_the_original_dvc_yam
     assert "pipeline/reward/train.py" in import_closure("ipl")  # lazy: inside the command's body
     assert "pipeline/labels/similarity.py" in import_closure("labels")  # lazy, inside a helper
     assert "pipeline/config.py" in import_closure("report")
-    original = (REPO / "tests/data/dvc_before_issue12.yaml").read_text()
+    # the command that issue 16 renamed (`pearl similarity`) under its name of today
+    original = (REPO / "tests/data/dvc_before_issue12.yaml").read_text().replace("pearl similarity", "pearl task-similarity")
     missing = uncovered_modules(dvc_stages(original))
     assert len(missing) == len(dvc_stages(original)) == 10
     assert "pipeline/reward/train.py" in missing["ipl"] and "pipeline/config.py" in missing["source"]

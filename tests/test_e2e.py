@@ -113,8 +113,8 @@ def test_changing_targets_on_the_command_line_trains_the_new_pairs_cells(repo_ro
     p["labels"]["methods"] = ["scripted"]
     p["columns"] = [{"labels": "scripted", "reward": "pt", "policy": "iql", "seeds": 1}]
     p["control"]["seeds"] = 1
-    p["similarity"].update(max_transitions=200)
-    p["similarity"]["rbm"]["steps"] = p["similarity"]["vae"]["steps"] = 5
+    p["task_similarity"].update(max_transitions=200)
+    p["task_similarity"]["rbm"]["steps"] = p["task_similarity"]["vae"]["steps"] = 5
     (repo / "params.yaml").write_text(yaml.safe_dump(p, sort_keys=False))
     run(["git", "commit", "-qam", "tiny profile"], repo)
 
@@ -160,7 +160,7 @@ def test_cells_without_an_applicable_label_set_carry_a_record_through_every_stag
         result = CliRunner().invoke(app, [*args, "--params", str(params)])
         assert result.exit_code == 0 and "not applicable" in result.output, result.output
 
-    pearl("reward", "--labels", str(labels), "--target", str(target), "--model", "pt", "--seeds", "2",
+    pearl("reward", "--labels", str(labels), "--target", str(target), "--model", "pt", "--num-seeds", "2",
           "--out", f"data/rewards/{run_name}", "--metrics", f"reports/rewards/{run_name}.json")
     pearl("policy", "--target", str(target), "--rewards", f"data/rewards/{run_name}/rewards.zarr",
           "--out", f"data/policies/{run_name}", "--curves", f"reports/curves/{run_name}.tsv")
@@ -175,7 +175,7 @@ def test_cells_without_an_applicable_label_set_carry_a_record_through_every_stag
     assert (reports / f"curves/{run_name}.tsv").read_text() == "step\tsuccess_mean\n"
 
     (reports / "labels").mkdir()
-    (reports / f"labels/faucet-close-window-open-similarity.json").write_text(json.dumps({"applicable": False, "reason": reason}))
+    (reports / "labels/faucet-close-window-open-similarity.json").write_text(json.dumps({"applicable": False, "reason": reason}))
     (reports / "eval/control-window-open.json").write_text(json.dumps({"success": [0.5, 0.5]}))
     text = build_report(parse_config(tiny_params(columns=[column])), reports, {"table1_main": {"rows": {}}})
     assert f"n/a: {reason}" in text and "Missing" not in text

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.collect.rollout import random_policy
+from pipeline.collect.rollout import uniform_random_action
 from pipeline.envs.metaworld import (
     GOAL_SLICE,
     PAPER_TASKS,
@@ -52,7 +52,7 @@ def _success_rate(task: str, episodes: int, expert: bool, max_steps: int = 500) 
     for _ in range(episodes):
         env.reset()
         for _ in range(max_steps):
-            step = env.step(policy.act(env) if expert else random_policy(env, rng))
+            step = env.step(policy.act(env) if expert else uniform_random_action(env, rng))
             if step.success:
                 wins += 1
                 break

@@ -10,7 +10,7 @@ from metaworld.policies import SawyerWindowOpenV3Policy
 
 from pipeline.config import ConfigError
 from pipeline.envs.metaworld import MetaWorldEnv
-from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, write_curve
+from pipeline.evaluate import EnvPool, evaluate_policies, uniform_random_batch_policy, write_curve
 from tests.conftest import tiny_config, tiny_params
 
 TASK = "window-open"
@@ -58,7 +58,7 @@ def test_evaluation_is_deterministic_and_pool_independent():
 
 
 def test_random_policy_fails_and_summary_fields():
-    result = evaluate_policies(random_policy(4, seed=0), 3, 2, EnvPool(TASK, 3, 60), env_seed=0)
+    result = evaluate_policies(uniform_random_batch_policy(4, seed=0), 3, 2, EnvPool(TASK, 3, 60), env_seed=0)
     summary = result.summary()
     assert summary["success"] == [0.0, 0.0, 0.0] and summary["episodes_per_seed"] == 2
     assert summary["success_mean"] == 0.0 and summary["success_std"] == 0.0

@@ -10,9 +10,10 @@ import torch
 
 from pipeline.collect.scripted import collect_scripted
 from pipeline.config import IPLConfig
-from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, torch_policy
+from pipeline.evaluate import EnvPool, evaluate_policies, uniform_random_batch_policy, torch_policy
 from pipeline.labels.teacher import pair_labels
-from pipeline.rl.iql import checkpoint, load_policy, offline_data
+from pipeline.rl.iql import offline_data
+from pipeline.runners.policy_folder import checkpoint, load_policy
 from pipeline.rl.ipl import BatchedIPL, PreferencePairs, chi2_penalty, crop_segments, implicit_reward, preference_loss, train_ipl
 from tests.conftest import tiny_config, tiny_params
 
@@ -151,7 +152,7 @@ def test_ipl_beats_random_on_window_open():
     train_ipl(model, data, pairs, cfg.steps, progress=False)
     pool = EnvPool(TASK, 4, length)
     learned = evaluate_policies(torch_policy(model.act, "cpu"), 2, 4, pool, env_seed=1000, stop_on_success=False)
-    rand = evaluate_policies(random_policy(4, seed=0), 2, 4, pool, env_seed=1000, stop_on_success=False)
+    rand = evaluate_policies(uniform_random_batch_policy(4, seed=0), 2, 4, pool, env_seed=1000, stop_on_success=False)
     assert not rand.success.any()
     assert (learned.returns.mean(1) > 1.5 * rand.returns.mean()).all(), (learned.returns.mean(1), rand.returns.mean())
 

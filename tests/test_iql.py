@@ -8,17 +8,16 @@ import torch
 
 from pipeline.collect.scripted import collect_scripted
 from pipeline.config import IQLConfig
-from pipeline.evaluate import EnvPool, evaluate_policies, random_policy, torch_policy
+from pipeline.evaluate import EnvPool, evaluate_policies, uniform_random_batch_policy, torch_policy
 from pipeline.rl.iql import (
     BatchedIQL,
-    checkpoint,
     ground_truth_rewards,
-    load_policy,
     offline_data,
-    resolve_rewards,
     train_iql,
     transition_index,
 )
+from pipeline.runners.policy import resolve_rewards
+from pipeline.runners.policy_folder import checkpoint, load_policy
 from pipeline.rl.nets import EnsembleMLP, seed_generators
 from tests.conftest import tiny_config
 
@@ -130,7 +129,7 @@ def test_iql_beats_random_on_window_open():
     train_iql(model, offline_data(arrays, rewards, "cpu"), cfg.steps, progress=False)
     pool = EnvPool(TASK, 4, length)
     learned = evaluate_policies(torch_policy(model.act, "cpu"), 2, 4, pool, env_seed=1000, stop_on_success=False)
-    rand = evaluate_policies(random_policy(4, seed=0), 2, 4, pool, env_seed=1000, stop_on_success=False)
+    rand = evaluate_policies(uniform_random_batch_policy(4, seed=0), 2, 4, pool, env_seed=1000, stop_on_success=False)
     assert not rand.success.any()
     assert (learned.returns.mean(1) > 1.5 * rand.returns.mean()).all(), (learned.returns.mean(1), rand.returns.mean())
 

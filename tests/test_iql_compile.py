@@ -6,7 +6,8 @@ import torch
 from torch._dynamo.utils import counters
 
 from pipeline.collect.scripted import collect_scripted
-from pipeline.rl.iql import BatchedIQL, SeedBatcher, offline_data, resolve_rewards
+from pipeline.rl.iql import BatchedIQL, SeedBatcher, offline_data
+from pipeline.runners.policy import resolve_rewards
 from tests.conftest import tiny_config
 
 TASK = "window-open"

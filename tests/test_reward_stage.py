@@ -49,7 +49,7 @@ def _run(stores, model: str, out: Path, seeds: int = 2) -> dict:
     target, labels, params = stores
     metrics = out.parent / f"{out.name}.json"
     result = CliRunner().invoke(app, ["reward", "--labels", str(labels), "--target", str(target), "--model", model,
-                                      "--seeds", str(seeds), "--out", str(out), "--metrics", str(metrics),
+                                      "--num-seeds", str(seeds), "--out", str(out), "--metrics", str(metrics),
                                       "--params", str(params)])
     assert result.exit_code == 0, result.output
     return json.loads(metrics.read_text())
@@ -81,6 +81,19 @@ def test_reward_stage_is_deterministic(stores, tmp_path):
     _run(stores, "rpt", tmp_path / "b", seeds=1)
     a, b = (read_store(tmp_path / x / "rewards.zarr", "rewards")["raw"] for x in "ab")
     assert np.array_equal(a, b)
+
+
+def test_reward_stage_takes_a_seed_list_as_pearl_policy_does(stores, tmp_path):
+    """``--seeds`` is a list in every stage (``--num-seeds N`` the count): the store's rows follow it."""
+    target, labels, params = stores
+    args = ["reward", "--labels", str(labels), "--target", str(target), "--out", str(tmp_path / "run"),
+            "--metrics", str(tmp_path / "run.json"), "--params", str(params)]
+    result = CliRunner().invoke(app, [*args, "--seeds", "3,1"])
+    assert result.exit_code == 0, result.output
+    assert read_store(tmp_path / "run" / "rewards.zarr", "rewards")["seeds"].tolist() == [3, 1]
+    assert (tmp_path / "run" / "seed3.pt").is_file() and (tmp_path / "run" / "seed1.pt").is_file()
+    repeated = CliRunner().invoke(app, [*args, "--seeds", "1,1"])
+    assert repeated.exit_code == 2 and "--seeds '1,1'" in repeated.output
 
 
 def test_reward_stage_names_a_bad_label_store(stores, tmp_path):

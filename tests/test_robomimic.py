@@ -10,7 +10,7 @@ import pytest
 from pipeline.artifacts import read_store, write_store
 from pipeline.collect.robomimic_hdf5 import (LEVEL_VALUES, RobomimicFileError, dense_from_states, demos_to_target,
                                              read_robomimic_hdf5, write_robomimic_hdf5)
-from pipeline.collect.robomimic_mh import ScriptedOperator, generate_demos, operator_styles, record_demo
+from pipeline.collect.robomimic_mh import generate_demos, operator_styles
 from pipeline.config import ConfigError
 from pipeline.envs.robomimic import OBS_KEYS, RobomimicEnv, obs_dim
 from tests.conftest import tiny_config

@@ -60,7 +60,7 @@ def chain(tmp_path_factory):
                                 "--target-store", work / "target.zarr", "--out", work / f"labels-{method}.zarr",
                                 "--metrics", work / f"labels-{method}.json", "--params", params)
         pearl("reward", "--labels", work / "labels-cpa.zarr", "--target", work / "target.zarr", "--model", "pt",
-              "--seeds", 1, "--out", work / "rewards", "--metrics", work / "rewards.json", "--params", params)
+              "--num-seeds", 1, "--out", work / "rewards", "--metrics", work / "rewards.json", "--params", params)
         pearl("policy", "--target", work / "target.zarr", "--rewards", work / "rewards/rewards.zarr",
               "--out", work / "policies/run", "--curves", work / "curve.tsv", "--params", params)
         pearl("evaluate", "--policy", work / "policies/run", "--out", work / "eval.json", "--params", params)
@@ -94,7 +94,7 @@ def test_similarity_is_a_documented_skip_for_differing_obs_dims(chain):
 
 
 def test_cross_suite_pairs_are_not_applicable():
-    from stages.labels import not_applicable
+    from pipeline.runners.labels import not_applicable
 
     dims = {"obs_dim": 39, "action_dim": 4}
     assert "different suites" in not_applicable("cpa", "faucet-close", "lift-mh", dims, dims)

@@ -7,7 +7,6 @@ import copy
 import math
 
 import numpy as np
-import pytest
 import torch
 
 from pipeline.rl.sac import SAC, Actor, Batch

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, random_policy, run_episode
+from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, uniform_random_action, run_episode
 from pipeline.collect.scripted import episodes_to_arrays, valid_segment_starts
 from pipeline.envs import make_env
 from pipeline.envs.metaworld import ENV_VERSION
@@ -49,7 +49,7 @@ def collect_curriculum(task: str, target_cfg, seed: int) -> tuple[dict[str, np.n
     episodes: list[Episode] = []
     for index in tqdm(plan, desc=f"target {task} (curriculum)", unit="ep"):
         if index == RANDOM_LEVEL:
-            policy = random_policy
+            policy = uniform_random_action
         else:
             policy = corrupted_expert(task, 1.0 - float(competence[index]), cfg.random_hold, cfg.action_noise_std)
         episodes.append(run_episode(env, policy, rng, target_cfg.episode_length))

@@ -150,7 +150,7 @@ class Evaluation:
     mean_return: float
 
 
-def evaluate(agent: SAC, env: MetaWorldEnv, episodes: int) -> Evaluation:
+def evaluate_sac(agent: SAC, env: MetaWorldEnv, episodes: int) -> Evaluation:
     """Deterministic (mean-action) episodes; success = the task's flag at any step."""
     successes, returns = [], []
     for _ in range(episodes):
@@ -275,7 +275,7 @@ class PebbleRun:
         return scores[-1] if scores else float("nan")
 
     def record_evaluation(self) -> None:
-        result = evaluate(self.agent, self.eval_env, self.p.eval_episodes)
+        result = evaluate_sac(self.agent, self.eval_env, self.p.eval_episodes)
         self.success_rate = result.success_rate
         self.curve.append({"step": self.step, "success_rate": result.success_rate, "eval_return": result.mean_return,
                            "labels": len(self.feedback), "reward_accuracy": self.heldout_accuracy()})

@@ -50,7 +50,8 @@ def run_episode(env: MetaWorldEnv, policy: Policy, rng: np.random.Generator, max
     )
 
 
-def random_policy(env: MetaWorldEnv, rng: np.random.Generator) -> np.ndarray:
+def uniform_random_action(env: MetaWorldEnv, rng: np.random.Generator) -> np.ndarray:
+    """One uniform random action for one env: the policy of the random episodes in the datasets."""
     return rng.uniform(-1.0, 1.0, env.action_dim).astype(np.float32)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, random_policy, run_episode
+from pipeline.collect.rollout import Episode, corrupted_expert, episode_success, uniform_random_action, run_episode
 from pipeline.config import ConfigError, TargetConfig
 from pipeline.envs import make_env
 from pipeline.envs.metaworld import ENV_VERSION
@@ -35,7 +35,7 @@ def collect_scripted(task: str, cfg: TargetConfig, seed: int) -> tuple[dict[str,
     bar = tqdm(plan, desc=f"target {task} (scripted)", unit="ep")
     for level in bar:
         if level == RANDOM_LEVEL:
-            policy = random_policy
+            policy = uniform_random_action
         else:
             policy = corrupted_expert(task, s.random_action_probs[level], s.random_hold, s.action_noise_std)
         episodes.append(run_episode(env, policy, rng, cfg.episode_length))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.collect.rollout import expert_policy, random_policy, run_episode
+from pipeline.collect.rollout import expert_policy, uniform_random_action, run_episode
 from pipeline.config import SourceConfig
 from pipeline.envs import make_env
 from pipeline.envs.metaworld import ENV_VERSION
@@ -21,7 +21,7 @@ def collect_source(task: str, cfg: SourceConfig, seed: int) -> tuple[dict[str, n
     expert = expert_policy(task)
     episodes = []
     for i in tqdm(range(cfg.num_trajectories), desc=f"source {task}", unit="traj"):
-        episode = run_episode(env, expert if i < num_expert else random_policy, rng, cfg.segment_length)
+        episode = run_episode(env, expert if i < num_expert else uniform_random_action, rng, cfg.segment_length)
         episodes.append(episode)
     env.close()
     returns = np.array([e.rewards.sum() for e in episodes], dtype=np.float32)

@@ -27,12 +27,12 @@ ANCHOR_SEED_OFFSET = 7919
 @functools.lru_cache(maxsize=8)  # deterministic; the harness asks for the same rollouts per method
 def random_rollouts(task: str, episodes: int, episode_length: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``episodes`` uniform-random episodes of the target env: observations and actions (E, T, d|a)."""
-    from pipeline.collect.rollout import random_policy, run_episode
+    from pipeline.collect.rollout import uniform_random_action, run_episode
     from pipeline.envs import make_env
 
     env = make_env(task, seed + ANCHOR_SEED_OFFSET, episode_length)
     rng = np.random.default_rng(seed + ANCHOR_SEED_OFFSET)
-    runs = [run_episode(env, random_policy, rng, episode_length) for _ in range(episodes)]
+    runs = [run_episode(env, uniform_random_action, rng, episode_length) for _ in range(episodes)]
     env.close()
     length = min(len(r) for r in runs)
     return (np.stack([r.observations[:length] for r in runs]), np.stack([r.actions[:length] for r in runs]))

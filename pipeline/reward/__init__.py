@@ -1,23 +1,19 @@
 """Reward learning from preferences: PT, RPT, PT+Semi, batched seeds, relabelling and metrics.
 
-:func:`run_reward` is the whole ``reward@<run>`` stage minus argument parsing.
+The ``reward@<run>`` stage's IO (stores in, checkpoints and the relabelled store out) is
+pipeline/runners/reward.py; here, arrays in and arrays out.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from scipy import stats
 
-from pipeline.artifacts import Store, write_store
-from pipeline.atomic import atomic_dir, fault_point
-from pipeline.config import PTConfig, RPTConfig, SemiConfig
-from pipeline.reward.relabel import normalise, predict_rewards
-from pipeline.reward.train import PreferenceData, TrainResult, preference_data, segment_score, train_ensemble
-from pipeline.reward.transformer import SeedEnsemble, save_checkpoint
+from pipeline.config import RPTConfig
+from pipeline.reward.train import PreferenceData, TrainResult, segment_score
+from pipeline.reward.transformer import SeedEnsemble
 
-__all__ = ["run_reward", "evaluate", "segment_predictions"]
+__all__ = ["reward_metrics", "segment_predictions"]
 
 
 def segment_predictions(ens: SeedEnsemble, data: PreferenceData, rpt: RPTConfig, batch: int, device: str) -> tuple[np.ndarray, np.ndarray]:
@@ -51,7 +47,7 @@ def _all_pairs_accuracy(score: np.ndarray, truth: np.ndarray) -> float:
     return float(((score[j] > score[i]) == (truth[j] > truth[i]))[decided].mean())
 
 
-def evaluate(result: TrainResult, data: PreferenceData, scores: np.ndarray, sums: np.ndarray) -> dict:
+def reward_metrics(result: TrainResult, data: PreferenceData, scores: np.ndarray, sums: np.ndarray) -> dict:
     """Metrics per seed and their mean: held-out accuracy against the labels and the oracle,
     oracle accuracy over all candidate pairs, Pearson/Spearman of predicted vs true segment returns."""
     per_seed = []
@@ -77,33 +73,3 @@ def evaluate(result: TrainResult, data: PreferenceData, scores: np.ndarray, sums
     summary["label_oracle_agreement"] = float((data.label[decided] == data.oracle[decided]).mean())  # label quality
     return {**summary, "num_labels": int(data.num_pairs), "num_seeds": len(per_seed), "per_seed": per_seed}
 
-
-def run_reward(labels: Store, target: Store, kind: str, pt: PTConfig, rpt: RPTConfig, semi: SemiConfig,
-               seeds: list[int], out_dir: Path, device: str, params: dict, run: str) -> dict:
-    """Train every seed, write checkpoints and the relabelled-reward store, return the metrics."""
-    import torch
-
-    if pt.threads:
-        torch.set_num_threads(pt.threads)
-    data = preference_data(labels, target)
-    result = train_ensemble(data, kind, pt, rpt, semi, seeds, device)
-    scores, sums = segment_predictions(result.ensemble, data, rpt, pt.relabel_batch, device)
-    metrics = {"run": run, "model": kind, **evaluate(result, data, scores, sums)}
-    # the whole folder (checkpoints and rewards of this run only) is built beside out_dir and swapped
-    # in as one unit: a kill never leaves one run's checkpoints beside another run's rewards
-    with atomic_dir(out_dir) as building:
-        for seed, model in zip(seeds, result.ensemble.models()):
-            save_checkpoint(building / f"seed{seed}.pt", model, {"seed": seed, "model": kind, "run": run, "params": params})
-        fault_point("reward-checkpoints", out_dir)
-        raw = predict_rewards(result.ensemble, target["observations"], target["actions"], target["episode_id"],
-                              pt.relabel_batch, device)
-        normalised, scale = normalise(raw, target["episode_id"])
-        attrs = {
-            "run": run, "model": kind, "target_task": target.attrs["task"], "labels": str(labels.path),
-            "label_method": labels.attrs.get("method"), "source_task": labels.attrs.get("source_task"),
-            "segment_length": int(target.attrs["segment_length"]), "params": params,
-            "seeds": list(seeds), "history": result.history, "checkpoints": [f"seed{s}.pt" for s in seeds],
-        }
-        arrays = {"raw": raw, "normalised": normalised, "scale": scale, "seeds": np.asarray(seeds, dtype=np.int64)}
-        write_store(building / "rewards.zarr", "rewards", arrays, attrs)
-    return metrics

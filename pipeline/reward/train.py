@@ -1,4 +1,5 @@
-"""Train PT, RPT or PT+Semi for every seed of a run at once, as one batched model.
+"""Train a reward model (PT, RPT, PT+Semi: pipeline/reward/registry.py) for every seed of a run at
+once, as one batched model.
 
 Each seed s has its own initialisation (``build_model(arch, s)``), its own 10% held-out split and
 minibatch order (``numpy.random.default_rng([s, stream])``), its own RPT noise (a torch generator
@@ -15,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Mapping
 
 import numpy as np
 import torch
@@ -23,11 +24,11 @@ from tqdm import tqdm
 
 from pipeline.artifacts import ArtifactError, Store, segment_steps
 from pipeline.config import PTConfig, RPTConfig, SemiConfig
+from pipeline.reward import registry
 from pipeline.reward.losses import aggregate, preference_ce, pseudo_label_ce, rpt_loss
 from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model
 
-ModelKind = Literal["pt", "rpt", "pt_semi"]
-MODEL_KINDS: tuple[str, ...] = ("pt", "rpt", "pt_semi")
+MODEL_KINDS: tuple[str, ...] = registry.names()
 SPLIT_STREAM, ORDER_STREAM, SEMI_STREAM, DROPOUT_STREAM = 0, 1, 2, 3
 
 
@@ -71,7 +72,7 @@ def preference_data(labels: Store, target: Store) -> PreferenceData:
 def architecture(kind: str, pt: PTConfig, rpt: RPTConfig, obs_dim: int, action_dim: int, segment_length: int) -> Architecture:
     return Architecture(
         obs_dim=obs_dim, action_dim=action_dim, segment_length=segment_length,
-        head="rpt" if kind == "rpt" else "pt", embed_dim=pt.embed_dim, num_layers=pt.num_layers,
+        head=registry.get(kind).head, embed_dim=pt.embed_dim, num_layers=pt.num_layers,
         num_heads=pt.num_heads, pref_attn_dim=pt.pref_attn_dim, dropout=pt.dropout,
         min_log_var=rpt.min_log_var, max_log_var=rpt.max_log_var,
     )
@@ -147,31 +148,54 @@ class _Batches:
         return torch.stack([torch.randn(shape, generator=g, device=self.device) for g in self.noise_gens])
 
 
-def pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, kind: str, rpt: RPTConfig,
-              semi: SemiConfig, training: bool) -> dict[str, torch.Tensor]:
-    """Per-seed losses (S,) of the labelled pairs ``pairs (S, B)`` (plus pseudo-labels for PT+Semi)."""
+Groups = Mapping[str, object]  # params group name (pt, rpt, pt_semi) -> its section
+
+
+def pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, kind: str, groups: Groups,
+              training: bool) -> dict[str, torch.Tensor]:
+    """Per-seed losses (S,) of the labelled pairs ``pairs (S, B)``, by the loss the registry names for ``kind``."""
+    return registry.get(kind).loss_function()(ens, batches, pairs, groups, training)
+
+
+def _labelled_segments(batches: _Batches, pairs: torch.Tensor) -> torch.Tensor:
+    """(S, 2B) segment indices: every pair's first segments, then its second ones."""
+    return torch.cat([batches.first[pairs], batches.second[pairs]], dim=1)
+
+
+def pt_pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, groups: Groups, training: bool) -> dict[str, torch.Tensor]:
+    """PT: Bradley-Terry CE of the preference-attention scores."""
     size = pairs.shape[1]
-    seg = torch.cat([batches.first[pairs], batches.second[pairs]], dim=1)
-    if kind == "pt_semi" and training:
-        seg = torch.cat([seg, batches.unlabeled_pairs(semi.unlabeled_batch)], dim=1)
-    out = ens(*batches.segments(seg), dropout=batches.dropout_gens)  # masks only in training mode
-    label = batches.label[pairs]
-    if kind == "rpt":
-        mean = out["reward"][:, : 2 * size].split(size, dim=1)
-        log_var = out["log_var"][:, : 2 * size].split(size, dim=1)
-        horizon = mean[0].shape[-1]
-        noise = batches.noise((2, rpt.samples, size, horizon))
-        return rpt_loss(mean, log_var, label, (noise[:, 0], noise[:, 1]), rpt.lambda_, rpt.alpha, rpt.eta,
-                        rpt.entropy_reduction, rpt.aggregate)
-    score = out["score"]
-    ce = preference_ce(score[:, :size], score[:, size : 2 * size], label)
-    parts = {"loss": ce, "ce_mean": ce}
-    if kind == "pt_semi" and training:
-        unl = score[:, 2 * size :]
-        half = unl.shape[1] // 2
-        semi_ce, ratio = pseudo_label_ce(unl[:, :half], unl[:, half:], semi.tau)
-        parts.update(loss=ce + semi.lambda_semi * semi_ce, semi_ce=semi_ce, confident=ratio)
-    return parts
+    score = ens(*batches.segments(_labelled_segments(batches, pairs)), dropout=batches.dropout_gens)["score"]  # masks only in training mode
+    ce = preference_ce(score[:, :size], score[:, size:], batches.label[pairs])
+    return {"loss": ce, "ce_mean": ce}
+
+
+def rpt_pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, groups: Groups, training: bool) -> dict[str, torch.Tensor]:
+    """RPT: the loss of PEARL Eq. 7-10 (pipeline/reward/losses.py) on the Gaussian head's rewards."""
+    rpt: RPTConfig = groups["rpt"]
+    size = pairs.shape[1]
+    out = ens(*batches.segments(_labelled_segments(batches, pairs)), dropout=batches.dropout_gens)
+    mean = out["reward"][:, : 2 * size].split(size, dim=1)
+    log_var = out["log_var"][:, : 2 * size].split(size, dim=1)
+    horizon = mean[0].shape[-1]
+    noise = batches.noise((2, rpt.samples, size, horizon))
+    return rpt_loss(mean, log_var, batches.label[pairs], (noise[:, 0], noise[:, 1]), rpt.lambda_, rpt.alpha, rpt.eta,
+                    rpt.entropy_reduction, rpt.aggregate)
+
+
+def pt_semi_pair_loss(ens: SeedEnsemble, batches: _Batches, pairs: torch.Tensor, groups: Groups, training: bool) -> dict[str, torch.Tensor]:
+    """PT+Semi: PT's CE plus, in training, SURF's pseudo-label CE on random unlabelled pairs in the same pass."""
+    if not training:
+        return pt_pair_loss(ens, batches, pairs, groups, training)
+    semi: SemiConfig = groups["pt_semi"]
+    size = pairs.shape[1]
+    seg = torch.cat([_labelled_segments(batches, pairs), batches.unlabeled_pairs(semi.unlabeled_batch)], dim=1)
+    score = ens(*batches.segments(seg), dropout=batches.dropout_gens)["score"]
+    ce = preference_ce(score[:, :size], score[:, size : 2 * size], batches.label[pairs])
+    unl = score[:, 2 * size :]
+    half = unl.shape[1] // 2
+    semi_ce, ratio = pseudo_label_ce(unl[:, :half], unl[:, half:], semi.tau)
+    return {"loss": ce + semi.lambda_semi * semi_ce, "ce_mean": ce, "semi_ce": semi_ce, "confident": ratio}
 
 
 @torch.no_grad()
@@ -192,8 +216,8 @@ def held_out(ens: SeedEnsemble, batches: _Batches, val_idx: torch.Tensor, rpt: R
 def train_ensemble(data: PreferenceData, kind: str, pt: PTConfig, rpt: RPTConfig, semi: SemiConfig,
                    seeds: list[int], device: str = "cpu", progress: bool = True) -> TrainResult:
     """Train one model per seed, batched; return the ensemble holding each seed's best checkpoint."""
-    if kind not in MODEL_KINDS:
-        raise ValueError(f"unknown reward model {kind!r} (known: {list(MODEL_KINDS)})")
+    registry.get(kind)  # an unknown kind fails here, before any work
+    groups = {"pt": pt, "rpt": rpt, "pt_semi": semi}
     arch = architecture(kind, pt, rpt, data.seg_obs.shape[-1], data.seg_act.shape[-1], data.seg_obs.shape[1])
     ens = SeedEnsemble([build_model(arch, s) for s in seeds], device)
     batches = _Batches(data, seeds, device)
@@ -215,7 +239,7 @@ def train_ensemble(data: PreferenceData, kind: str, pt: PTConfig, rpt: RPTConfig
         losses = []
         for start in range(0, n_train, pt.batch_size):
             pairs = torch.as_tensor(order[:, start : start + pt.batch_size], device=device)
-            parts = pair_loss(ens, batches, pairs, kind, rpt, semi, training=True)
+            parts = pair_loss(ens, batches, pairs, kind, groups, training=True)
             opt.zero_grad(set_to_none=True)
             parts["loss"].sum().backward()
             opt.step()

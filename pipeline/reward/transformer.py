@@ -23,14 +23,13 @@ import copy
 import functools
 import math
 from dataclasses import asdict, dataclass
-from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.func import functional_call, stack_module_state, vmap
 
-Head = Literal["pt", "rpt"]
+from pipeline.reward.registry import Head  # pt | rpt: the reward models name theirs in the registry
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,8 @@ step, per seed (following the IPL repo's ``research/algs/ipl_iql.py``):
 * actor: advantage-weighted regression with ``exp(temperature * (Q_target - V))`` clipped at
   ``max_weight`` (``policy_replay_weight``); then Polyak-averaged target critics.
 
+The value, actor and target updates are IQL's (``BatchedIQL._update_v`` / ``_update_policy`` /
+``_update_target``, losses in :mod:`pipeline.rl.updates`), reduced over transitions by :func:`mix`.
 The networks are those of :class:`~pipeline.rl.iql.BatchedIQL` (same modules and state dict), so
 the checkpoint is the one ``pearl policy`` writes and ``pearl evaluate`` loads it unchanged.
 Seeds own their initialisation, minibatch and segment-crop streams and the losses are summed over
@@ -19,6 +21,7 @@ seeds, so seed ``s`` of a batched run equals seed ``s`` trained alone (tests/tes
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -28,8 +31,9 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from pipeline.config import IPLConfig
-from pipeline.rl.iql import BatchedIQL, Evaluator, OfflineData, SeedBatcher, expectile_loss
+from pipeline.rl.iql import BatchedIQL, Evaluator, OfflineData, SeedBatcher
 from pipeline.rl.nets import repeat_members
+from pipeline.rl.updates import advantage_weights
 
 FEEDBACK_SALT = 53
 
@@ -60,11 +64,13 @@ class PreferencePairs:
 
 def implicit_reward(q: torch.Tensor, next_v: torch.Tensor, mask: torch.Tensor, discount: float) -> torch.Tensor:
     """IPL's reward of a transition: ``Q(s, a) - gamma * mask * V(s')``."""
+    # ALGO LOGIC (IPL, the inverse soft Bellman operator): r(s, a) = Q(s, a) - gamma * V(s')
     return q - discount * mask * next_v
 
 
 def preference_loss(r_first: torch.Tensor, r_second: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
     """Bradley-Terry cross-entropy per pair ``(...)`` from per-step rewards ``(..., L)``; label 1 = second preferred."""
+    # ALGO LOGIC (IPL, Bradley-Terry on implicit rewards): P[second > first] = sigmoid(sum r_second - sum r_first)
     logits = r_second.sum(-1) - r_first.sum(-1)
     return F.binary_cross_entropy_with_logits(logits, label.expand_as(logits), reduction="none")
 
@@ -72,6 +78,7 @@ def preference_loss(r_first: torch.Tensor, r_second: torch.Tensor, label: torch.
 def chi2_penalty(r_first: torch.Tensor, r_second: torch.Tensor, r_replay: torch.Tensor, coeff: float, replay_weight: float) -> torch.Tensor:
     """``coeff * mean(r^2)``, segments and offline transitions mixed by ``replay_weight``; reduces the
     last two axes (pairs x steps or transitions) and keeps the leading ones."""
+    # ALGO LOGIC (IPL's chi^2 regulariser): coeff * E[r(s, a)^2] over segment and offline transitions
     segments = 0.5 * (r_first.square().mean((-2, -1)) + r_second.square().mean((-2, -1)))
     return coeff * ((1 - replay_weight) * segments + replay_weight * r_replay.square().mean(-1))
 
@@ -83,6 +90,7 @@ class BatchedIPL(BatchedIQL):
         super().__init__(cfg.iql_view(), seeds, obs_dim, action_dim, device)
         self.ipl = cfg
 
+    @torch.no_grad()  # the value and actor updates differentiate by torch.func, the critic's in its own enable_grad
     def update_ipl(self, seg1: tuple[torch.Tensor, torch.Tensor], seg2: tuple[torch.Tensor, torch.Tensor], label: torch.Tensor,
                    replay: tuple[torch.Tensor, ...]) -> dict[str, torch.Tensor]:
         """One step. ``seg1/seg2``: (obs ``(S, B, L+1, d)``, actions ``(S, B, L+1, a)``) crops of
@@ -98,40 +106,50 @@ class BatchedIPL(BatchedIQL):
         next_obs = torch.cat([flat(o1[:, :, 1:]), flat(o2[:, :, 1:]), r_next], 1)
         mask = torch.cat([torch.ones(n, 2 * b * length, device=obs.device), r_mask], 1)
         split = [b * length, b * length, r_obs.shape[1]]
+        mixed = lambda replay_weight: functools.partial(mix, split=split, replay_weight=replay_weight)  # noqa: E731
+        obs_act = repeat_members(torch.cat([obs, act], -1), 2)
 
-        with torch.no_grad():
-            target_q = self._min_target_q(obs, act)  # (S, T)
-        value_loss = self._mix(expectile_loss(target_q - self.value(obs).squeeze(-1), cfg.expectile), split, cfg.value_replay_weight)
-        self._step(self.value_opt, value_loss)
+        # IQL's value, actor and target updates (pipeline/rl/updates.py) on the mixed transitions
+        target_q = self._min_target_q(obs_act)  # (S, T)
+        value_loss = self._update_v(obs, target_q, mixed(cfg.value_replay_weight))
+        next_v = self.value(next_obs).squeeze(-1)
+        pref_loss, chi2, accuracy, reward_mean = self._update_preference_critic(obs_act, next_v, mask, label, split, (b, length))
+        adv_weight = advantage_weights(target_q, self.value(obs).squeeze(-1), cfg.temperature, cfg.max_weight)
+        dropout_masks = self.actor.dropout_masks(obs.shape[1], self._dropout) if self._dropout else None
+        actor_loss = self._update_policy(obs, act, adv_weight, dropout_masks, mixed(cfg.policy_replay_weight))
+        self._update_target()
+        return {"preference_loss": pref_loss, "chi2_loss": chi2, "value_loss": value_loss, "actor_loss": actor_loss,
+                "pair_accuracy": accuracy, "reward_mean": reward_mean, "adv_weight": adv_weight.mean(1)}
 
-        with torch.no_grad():
-            next_v = self.value(next_obs).squeeze(-1)
-        q = self.critic(repeat_members(torch.cat([obs, act], -1), 2)).view(n, 2, -1)
+    def _update_preference_critic(self, obs_act, next_v, mask, label, split, pairs_shape) -> tuple[torch.Tensor, ...]:
+        """IPL's critic step: the implicit rewards' preference loss plus the chi^2 penalty, V(s') held
+        fixed. By autograd rather than torch.func: functorch's gradient of
+        ``binary_cross_entropy_with_logits`` differs from autograd's in the last bits, and IPL's
+        results are those of autograd. Returns per-seed (preference loss, chi^2, pair accuracy, mean reward)."""
+        with torch.enable_grad():
+            total, (pref_loss, chi2, r1, r2, reward) = self._preference_critic_loss(obs_act, next_v, mask, label, split, pairs_shape)
+            grads = torch.autograd.grad(total, list(self.critic.parameters()))
+        self.critic_opt.apply(grads)
+        accuracy = ((r2.sum(-1) > r1.sum(-1)).float() == label.unsqueeze(1)).float().mean((1, 2))
+        return pref_loss, chi2, accuracy, reward.mean((1, 2))
+
+    def _preference_critic_loss(self, obs_act, next_v, mask, label, split, pairs_shape):
+        """(The loss summed over seeds, (per-seed preference loss, chi^2 penalty, segment rewards, all rewards))."""
+        cfg, n = self.ipl, self.num_seeds
+        q = self.critic(obs_act).view(n, 2, -1)
         reward = implicit_reward(q, next_v.unsqueeze(1), mask.unsqueeze(1), cfg.discount)  # (S, 2, T)
         r1, r2, rr = torch.split(reward, split, dim=2)
-        r1, r2 = r1.reshape(n, 2, b, length), r2.reshape(n, 2, b, length)
+        r1, r2 = r1.reshape(n, 2, *pairs_shape), r2.reshape(n, 2, *pairs_shape)
         pref_loss = preference_loss(r1, r2, label.unsqueeze(1)).mean((1, 2))
         chi2 = chi2_penalty(r1, r2, rr, cfg.chi2_coeff, cfg.chi2_replay_weight).mean(1)
-        self._step(self.critic_opt, pref_loss + chi2)
+        return (pref_loss + chi2).sum(), tuple(t.detach() for t in (pref_loss, chi2, r1, r2, reward))
 
-        with torch.no_grad():
-            adv_weight = torch.exp((target_q - self.value(obs).squeeze(-1)) * cfg.temperature).clamp(max=cfg.max_weight)
-        actor_loss = self._mix(-adv_weight * self.log_prob(obs, act), split, cfg.policy_replay_weight)
-        self._step(self.actor_opt, actor_loss)  # its rate schedule lives in the optimiser
 
-        with torch.no_grad():
-            for tgt, src in zip(self.target_critic.parameters(), self.critic.parameters()):
-                tgt.lerp_(src, cfg.tau)
-        accuracy = ((r2.sum(-1) > r1.sum(-1)).float() == label.unsqueeze(1)).float().mean((1, 2))
-        return {"preference_loss": pref_loss.detach(), "chi2_loss": chi2.detach(), "value_loss": value_loss.detach(),
-                "actor_loss": actor_loss.detach(), "pair_accuracy": accuracy, "reward_mean": reward.detach().mean((1, 2)),
-                "adv_weight": adv_weight.mean(1)}
-
-    @staticmethod
-    def _mix(per_item: torch.Tensor, split: list[int], replay_weight: float) -> torch.Tensor:
-        """IPL's balance of a per-transition loss ``(S, T)``: the two segment halves vs the offline part."""
-        first, second, replay = torch.split(per_item, split, dim=1)
-        return (1 - replay_weight) * 0.5 * (first.mean(1) + second.mean(1)) + replay_weight * replay.mean(1)
+def mix(per_transition: torch.Tensor, split: list[int], replay_weight: float) -> torch.Tensor:
+    """IPL's reduction of per-transition terms ``(S, T)`` to per-seed losses ``(S,)``: the two segment
+    halves' means balanced against the offline transitions' mean by ``replay_weight``."""
+    first, second, replay = torch.split(per_transition, split, dim=1)
+    return (1 - replay_weight) * 0.5 * (first.mean(1) + second.mean(1)) + replay_weight * replay.mean(1)
 
 
 class FeedbackBatcher:

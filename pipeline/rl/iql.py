@@ -4,7 +4,9 @@ Follows the reference implementation (and PT's copy of it): expectile regression
 target critics' min Q, advantage-weighted regression of a Gaussian actor with tanh-squashed mean
 and state-independent log-std (weights ``exp(beta * A)`` clipped at ``max_weight``), twin critics
 regressed on ``r + gamma * V(s')``, Polyak-averaged target critics, a cosine-decayed actor rate.
-Update order per step as there: value, actor, critic, target.
+Update order per step as there: value, actor, critic, target (CORL's ``_update_v``, ``_update_policy``,
+``_update_q`` and a target update, whose losses are the pure functions of :mod:`pipeline.rl.updates`;
+IPL reuses all but the critic's).
 
 Seed ``s`` owns its initialisation, dropout and minibatch streams, and the batched losses are sums
 of per-seed losses, so seed ``s`` of a batched run equals seed ``s`` trained alone up to
@@ -22,7 +24,6 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -33,11 +34,13 @@ from tqdm import tqdm
 
 from pipeline.config import IQLConfig
 from pipeline.rl.nets import EnsembleMLP, repeat_members, seed_generators
+from pipeline.rl.updates import advantage_weights, awr_actor_loss, expectile_loss, polyak_update, q_loss, td_target
 from pipeline.scaling import return_range_scale
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0  # IQL's policy bounds
 INIT_SALT, DROPOUT_SALT, BATCH_SALT = 11, 23, 37
 INDEX_CHUNK = 256  # minibatch indices drawn and sent to the device this many steps at a time
+Reduction = Callable[[torch.Tensor], torch.Tensor]  # per-transition terms (S, T) -> per-seed losses (S,)
 
 
 @dataclass
@@ -80,11 +83,6 @@ def offline_data(arrays: dict[str, np.ndarray], rewards: np.ndarray, device: str
         masks=as_tensor(1.0 - arrays["terminals"][idx].astype(np.float32)),
         rewards=as_tensor(rewards[:, idx]),
     )
-
-
-def expectile_loss(diff: torch.Tensor, expectile: float) -> torch.Tensor:
-    """Element-wise asymmetric squared loss of ``diff = target - V``: weight tau above, 1 - tau below."""
-    return torch.where(diff > 0, expectile, 1 - expectile) * diff.square()
 
 
 def actor_rate_factor(cfg: IQLConfig, step: np.ndarray) -> np.ndarray:
@@ -141,14 +139,6 @@ class BatchedAdam:
         torch._foreach_mul_(steps, rate / bias1)
         torch._foreach_sub_(self.params, steps)
 
-    def zero_grad(self, set_to_none: bool = True) -> None:
-        for p in self.params:
-            p.grad = None
-
-    def step(self) -> None:
-        """The torch.optim interface: one update from the parameters' ``.grad``."""
-        self.apply([p.grad for p in self.params])
-
 
 class BatchedIQL(nn.Module):
     """Actor, twin critics, target critics and value for ``len(seeds)`` independent seeds."""
@@ -189,9 +179,9 @@ class BatchedIQL(nn.Module):
     def num_seeds(self) -> int:
         return len(self.seeds)
 
-    def _min_target_q(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        q = self.target_critic(repeat_members(torch.cat([obs, act], -1), 2))
-        return q.view(self.num_seeds, 2, -1).min(dim=1).values
+    def _min_target_q(self, obs_act: torch.Tensor) -> torch.Tensor:
+        """The target critics' min over the twins ``(S, T)`` of ``obs_act`` already repeated per twin."""
+        return self.target_critic(obs_act).view(self.num_seeds, 2, -1).min(dim=1).values
 
     def update(self, data: OfflineData, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         """One gradient step on the transitions ``idx (S, B)`` of ``data`` (seed ``s`` on row ``s``);
@@ -205,63 +195,67 @@ class BatchedIQL(nn.Module):
 
     @torch.no_grad()  # torch.func.grad still differentiates; no autograd graph around the step
     def _update_step(self, observations, actions, rewards, masks, next_observations, idx, dropout_masks) -> dict[str, torch.Tensor]:
-        cfg, n, batch = self.cfg, self.num_seeds, idx.shape[1]
+        """Batching around the shared updates, in IQL's order: value, actor, critic, target."""
+        cfg, batch = self.cfg, idx.shape[1]
         # the minibatch gathers inside the step: compiled, they fuse into their consumers
         obs, act, mask, next_obs = observations[idx], actions[idx], masks[idx], next_observations[idx]
         rew = rewards.gather(1, idx)
         obs_act = repeat_members(torch.cat([obs, act], -1), 2)
-        target_q = self.target_critic(obs_act).view(n, 2, -1).min(dim=1).values  # (S, B)
-
-        # ALGO LOGIC (IQL Eq. 5): expectile regression of V(s) on the target critics' min Q(s, a)
-        grads, (_, value_loss) = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q)
-        self.value_opt.apply(list(grads.values()))
-
+        target_q = self._min_target_q(obs_act)  # (S, B)
+        value_loss = self._update_v(obs, target_q, minibatch_mean)
         # the updated value, on s and s' in one pass
         value, next_value = self.value(torch.cat([obs, next_obs], 1)).squeeze(-1).split(batch, dim=1)
-        # ALGO LOGIC (IQL Eq. 7): advantage weights exp(beta (Q - V)), clipped; (Eq. 6): TD target r + gamma V(s')
-        adv_weight = torch.exp((target_q - value) * cfg.temperature).clamp(max=cfg.max_weight)
-        target = rew + cfg.discount * mask * next_value
-        (grads, log_std_grad), (_, actor_loss) = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
-            self._params(self.actor), self.log_std, obs, act, adv_weight, dropout_masks)
-        self.actor_opt.apply([*grads.values(), log_std_grad])
-
-        grads, (_, critic_loss) = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
-        self.critic_opt.apply(list(grads.values()))
-
-        # ALGO LOGIC: Polyak-averaged target critics (the rest of the step is batching over seeds)
-        torch._foreach_lerp_(list(self.target_critic.parameters()), list(self.critic.parameters()), cfg.tau)
+        adv_weight = advantage_weights(target_q, value, cfg.temperature, cfg.max_weight)
+        target = td_target(rew, mask, next_value, cfg.discount)
+        actor_loss = self._update_policy(obs, act, adv_weight, dropout_masks, minibatch_mean)
+        critic_loss = self._update_q(obs_act, target)
+        self._update_target()
         # the weights' spread says whether IQL has left behaviour cloning (all weights ~1) yet
         return {"value_loss": value_loss, "actor_loss": actor_loss, "critic_loss": critic_loss, "adv_weight": adv_weight.mean(1),
                 "adv_weight_std": adv_weight.std(1), "adv_weight_clipped": (adv_weight >= cfg.max_weight).float().mean(1)}
 
-    # Each loss returns (sum over seeds: its gradient is every seed's own, per-seed losses (S,)).
-    def _value_loss(self, params, obs, target_q):
-        value = functional_call(self.value, params, (obs,)).squeeze(-1)
-        return _summed(expectile_loss(target_q - value, self.cfg.expectile).mean(dim=1))
+    # CORL's shape, shared with IPL: one update per network, each differentiating (by torch.func) a
+    # per-seed loss summed over seeds (its gradient is every seed's own) and stepping that network's
+    # optimiser; returns the per-seed losses (S,). ``reduce`` maps per-transition terms (S, T) to
+    # those losses: IQL's minibatch mean, IPL's mix of segment and offline transitions.
+    def _update_v(self, obs: torch.Tensor, target_q: torch.Tensor, reduce: Reduction) -> torch.Tensor:
+        """Expectile regression of V(s) on the target critics' min Q(s, a) (IQL Eq. 5)."""
+        grads, (_, loss) = grad_and_value(self._value_loss, has_aux=True)(self._params(self.value), obs, target_q, reduce)
+        self.value_opt.apply(list(grads.values()))
+        return loss
 
-    def _actor_loss(self, params, log_std, obs, act, adv_weight, dropout_masks):
+    def _update_policy(self, obs: torch.Tensor, act: torch.Tensor, adv_weight: torch.Tensor, dropout_masks, reduce: Reduction) -> torch.Tensor:
+        """Advantage-weighted regression of the actor on the dataset's actions (IQL Eq. 7)."""
+        (grads, log_std_grad), (_, loss) = grad_and_value(self._actor_loss, argnums=(0, 1), has_aux=True)(
+            self._params(self.actor), self.log_std, obs, act, adv_weight, dropout_masks, reduce)
+        self.actor_opt.apply([*grads.values(), log_std_grad])
+        return loss
+
+    def _update_q(self, obs_act: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Twin critics regressed on the TD target (IQL Eq. 6); IPL's critic has a loss of its own."""
+        grads, (_, loss) = grad_and_value(self._critic_loss, has_aux=True)(self._params(self.critic), obs_act, target)
+        self.critic_opt.apply(list(grads.values()))
+        return loss
+
+    def _update_target(self) -> None:
+        polyak_update(self.target_critic.parameters(), self.critic.parameters(), self.cfg.tau)
+
+    # Each loss returns (sum over seeds, per-seed losses (S,)).
+    def _value_loss(self, params, obs, target_q, reduce: Reduction):
+        value = functional_call(self.value, params, (obs,)).squeeze(-1)
+        return _summed(reduce(expectile_loss(target_q - value, self.cfg.expectile)))
+
+    def _actor_loss(self, params, log_std, obs, act, adv_weight, dropout_masks, reduce: Reduction):
         mean = torch.tanh(functional_call(self.actor, params, (obs, dropout_masks)))
-        return _summed(-(adv_weight * gaussian_log_prob(mean, log_std, act)).mean(dim=1))
+        return _summed(reduce(awr_actor_loss(adv_weight, gaussian_log_prob(mean, log_std, act))))
 
     def _critic_loss(self, params, obs_act, target):
         q = functional_call(self.critic, params, (obs_act,)).view(self.num_seeds, 2, -1)
-        return _summed((q - target.unsqueeze(1)).square().mean(dim=2).sum(dim=1))
+        return _summed(q_loss(q, target))
 
     @staticmethod
     def _params(net: nn.Module) -> dict[str, torch.Tensor]:
         return dict(net.named_parameters())
-
-    def log_prob(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Training-mode (dropout on) log-likelihood ``(S, B)`` of dataset actions under the actor."""
-        masks = self.actor.dropout_masks(obs.shape[1], self._dropout) if self._dropout else None
-        return gaussian_log_prob(torch.tanh(self.actor(obs, masks)), self.log_std, act)
-
-    @staticmethod
-    def _step(opt: BatchedAdam, per_seed_loss: torch.Tensor) -> None:
-        """Sum over seeds: each seed's gradient is that of its own loss alone."""
-        opt.zero_grad(set_to_none=True)
-        per_seed_loss.sum().backward()
-        opt.step()
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -273,6 +267,11 @@ def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, act: torch.Tens
     """``log N(act; mean, exp(log_std))`` summed over action dimensions, log-std clamped to IQL's bounds."""
     log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
     return (-0.5 * ((act - mean) * torch.exp(-log_std)).square() - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def minibatch_mean(per_transition: torch.Tensor) -> torch.Tensor:
+    """IQL's reduction of per-transition terms ``(S, B)`` to per-seed losses ``(S,)``."""
+    return per_transition.mean(dim=1)
 
 
 def _summed(per_seed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -324,86 +323,3 @@ def train_iql(
             bar.set_postfix(success=f"{np.mean(success):.2f}")
     return curve
 
-
-def checkpoint(model: BatchedIQL, meta: dict) -> dict:
-    """Everything needed to rebuild the policy: weights, config, seeds, dimensions, provenance."""
-    return {"state": {k: v.cpu() for k, v in model.state_dict().items()}, "cfg": model.cfg.model_dump(mode="json"), "seeds": model.seeds, "meta": meta}
-
-
-def load_policy(ckpt: dict, device: str = "cpu") -> BatchedIQL:
-    cfg = IQLConfig.model_validate({**_tuples(ckpt["cfg"]), "compile": False})  # inference is eager (and older checkpoints lack the key)
-    model = BatchedIQL(cfg, ckpt["seeds"], ckpt["meta"]["obs_dim"], ckpt["meta"]["action_dim"], device)
-    model.load_state_dict(ckpt["state"])
-    return model.eval()
-
-
-POLICY_FILE, SUMMARY_FILE = "policy.pt", "train.json"
-
-
-def save_policy(out: Path | str, ckpt: dict, summary: dict) -> Path:
-    """``<out>/policy.pt`` and ``<out>/train.json`` built beside ``out`` and swapped in as one folder:
-    a kill never leaves a truncated policy, nor a policy of one run beside another run's summary."""
-    import json
-
-    from pipeline.atomic import atomic_dir, atomic_torch_save, atomic_write_text
-
-    out = Path(out)
-    with atomic_dir(out) as building:
-        atomic_torch_save(ckpt, building / POLICY_FILE)
-        atomic_write_text(building / SUMMARY_FILE, json.dumps(summary, indent=2, default=str) + "\n")
-    return out / POLICY_FILE
-
-
-def read_policy(policy_dir: Path | str, device: str = "cpu") -> tuple[BatchedIQL, dict]:
-    """The policy of a folder written by :func:`save_policy` and its metadata; a missing, truncated
-    or foreign checkpoint is one ArtifactError naming the file."""
-    from pipeline.artifacts import ArtifactError, read_checkpoint
-
-    path = Path(policy_dir) / POLICY_FILE
-    ckpt = read_checkpoint(path, device, keys=("state", "cfg", "seeds", "meta"))
-    try:
-        return load_policy(ckpt, device), ckpt["meta"]
-    except (KeyError, RuntimeError, ValueError) as err:  # shapes or config that this code cannot rebuild
-        reason = (str(err).strip().splitlines() or [type(err).__name__])[0]
-        raise ArtifactError(f"{path}: cannot rebuild the policy ({reason})") from None
-
-
-def _tuples(value):
-    return {k: _tuples(v) for k, v in value.items()} if isinstance(value, dict) else tuple(value) if isinstance(value, list) else value
-
-
-# ----------------------------------------------------------------------------------------------
-# A whole policy run: rewards, batched training with periodic evaluation, checkpoint metadata.
-
-REWARD_SOURCES = ("ground-truth", "constant")
-
-
-def resolve_rewards(spec: str, arrays: dict[str, np.ndarray], seeds: Sequence[int], cfg: IQLConfig) -> tuple[np.ndarray, dict]:
-    """Per-seed rewards ``(S, N)`` from ``ground-truth``, ``constant`` (the label-free control:
-    zero everywhere, so IQL reduces to behaviour cloning of the whole dataset) or a rewards store
-    written by the reward stage (already normalised there, rows matched to ``seeds``)."""
-    n, s = len(arrays["actions"]), len(seeds)
-    if spec == "ground-truth":
-        row = ground_truth_rewards(arrays["rewards"], arrays["episode_id"], cfg.normalise_ground_truth)
-        return np.tile(row, (s, 1)), {"rewards": "ground-truth", "normalised": cfg.normalise_ground_truth}
-    if spec == "constant":
-        return np.zeros((s, n), dtype=np.float32), {"rewards": "constant", "value": 0.0}
-    return _stored_rewards(spec, n, seeds)
-
-
-def _stored_rewards(path: str, n: int, seeds: Sequence[int]) -> tuple[np.ndarray, dict]:
-    """The reward stage's ``normalised`` rewards ``(S, N)``, rows picked by its ``seeds`` array."""
-    from pipeline.artifacts import ArtifactError, read_store
-
-    store = read_store(path, "rewards")
-    rewards = store["normalised"]
-    if rewards.shape[1] != n:
-        raise ArtifactError(f"{path}: rewards cover {rewards.shape[1]} transitions, the target store has {n}")
-    stored_seeds = [int(x) for x in store["seeds"]]
-    missing = [x for x in seeds if x not in stored_seeds]
-    if missing:
-        raise ArtifactError(f"{path}: no reward model for seeds {missing} (store has seeds {stored_seeds})")
-    rows = [stored_seeds.index(x) for x in seeds]
-    meta = {"rewards": str(path), "reward_model": store.attrs.get("model"), "labels": store.attrs.get("labels"),
-            "reward_scale": [float(store["scale"][r]) for r in rows]}
-    return rewards[rows].astype(np.float32), meta

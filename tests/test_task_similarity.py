@@ -10,7 +10,7 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from pipeline import similarity as sim
+from pipeline import task_similarity as sim
 from pipeline.artifacts import read_store
 from pipeline.config import load_config, load_params
 from stages.cli import app
@@ -32,8 +32,8 @@ def write_params(path: Path, sources, targets, **updates) -> Path:
     p["target"].update(episode_length=60, segment_length=20, num_segments=30)
     p["target"]["scripted"].update(random_action_probs=[0.0, 0.3], episodes_per_level=2, random_episodes=2)
     p["labels"].update(num_labels=12)
-    p["similarity"].update(max_transitions=400, rbm={**p["similarity"]["rbm"], "steps": 150},
-                           vae={**p["similarity"]["vae"], "steps": 150}, **updates)
+    p["task_similarity"].update(max_transitions=400, rbm={**p["task_similarity"]["rbm"], "steps": 150},
+                           vae={**p["task_similarity"]["vae"], "steps": 150}, **updates)
     path.write_text(yaml.safe_dump(p, sort_keys=False))
     load_config(path)
     return path
@@ -70,7 +70,7 @@ def test_transitions_never_cross_episode_or_trajectory_boundaries(stores):
 
 
 def test_rbm_reconstructs_held_out_task_data_better_than_uniform_noise(stores):
-    cfg = load_config(stores / "params.yaml").similarity
+    cfg = load_config(stores / "params.yaml").task_similarity
     data = target_data(stores)  # 354 real transitions: train the RBM on them as a "source"
     model = sim.fit_source_rbm(data, cfg, seed=0)
     lo, hi = data.transitions.min(0), data.transitions.max(0)
@@ -91,7 +91,7 @@ def test_jensen_shannon_distance_is_zero_for_identical_inputs_and_in_unit_interv
 
 
 def test_vae_latent_distance_is_near_zero_within_a_task_and_grows_for_a_shifted_copy(stores):
-    cfg = load_config(stores / "params.yaml").similarity
+    cfg = load_config(stores / "params.yaml").task_similarity
     store = read_store(stores / "target" / f"{TARGETS[0]}.zarr", "target")
     data = sim.target_task_data(store)
     vae = sim.fit_task_vae(data, cfg, seed=0)
@@ -117,7 +117,7 @@ def test_pearson_matches_numpy_and_is_not_available_for_fewer_than_three_pairs()
 
 def run_stage(root: Path, name: str, params: Path) -> tuple[dict, str]:
     out, md = root / f"{name}.json", root / f"{name}.md"
-    pearl("similarity", "--stores-dir", root, "--labels-dir", root / "labels", "--out", out, "--markdown", md,
+    pearl("task-similarity", "--stores-dir", root, "--labels-dir", root / "labels", "--out", out, "--markdown", md,
           "--params", params)
     return json.loads(out.read_text()), md.read_text()
 

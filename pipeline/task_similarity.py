@@ -45,7 +45,7 @@ from torch import nn
 from tqdm import tqdm
 
 from pipeline.artifacts import Store
-from pipeline.config import RBMConfig, SimilarityConfig, VAEConfig
+from pipeline.config import RBMConfig, TaskSimilarityConfig, VAEConfig
 
 # Paper Appendix F.1 table: reconstruction error, latent distance, CPA accuracy (%)
 PAPER_TABLE: dict[str, dict[str, float | None]] = {
@@ -95,7 +95,7 @@ def target_task_data(store: Store) -> TaskData:
     return TaskData(store.attrs["task"], trans, np.concatenate([obs, act], axis=-1), obs.shape[-1], act.shape[-1])
 
 
-def not_applicable_reason(source: TaskData, target: TaskData) -> str | None:
+def unmeasurable_reason(source: TaskData, target: TaskData) -> str | None:
     """The RBM and the VAE take one input size: pairs of different dims have no measure."""
     if source.obs_dim != target.obs_dim:
         return f"not applicable (observation dims differ: {source.obs_dim} vs {target.obs_dim})"
@@ -207,7 +207,7 @@ class SourceModel:
     heldout_errors: np.ndarray
 
 
-def fit_source_rbm(source: TaskData, cfg: SimilarityConfig, seed: int) -> SourceModel:
+def fit_source_rbm(source: TaskData, cfg: TaskSimilarityConfig, seed: int) -> SourceModel:
     rows = subsample(source.transitions, cfg.max_transitions, task_seed(seed, source.task, "rbm-subsample"))
     order = np.random.default_rng(task_seed(seed, source.task, "rbm-holdout")).permutation(len(rows))
     n_held = max(1, int(round(cfg.holdout_fraction * len(rows))))
@@ -217,7 +217,7 @@ def fit_source_rbm(source: TaskData, cfg: SimilarityConfig, seed: int) -> Source
     return SourceModel(rbm, standardise, reconstruction_errors(rbm, standardise(held)))
 
 
-def reconstruction_measures(model: SourceModel, target: TaskData, cfg: SimilarityConfig, seed: int) -> dict[str, float]:
+def reconstruction_measures(model: SourceModel, target: TaskData, cfg: TaskSimilarityConfig, seed: int) -> dict[str, float]:
     rows = subsample(target.transitions, cfg.max_transitions, task_seed(seed, target.task, "rbm-subsample"))
     errors = reconstruction_errors(model.rbm, model.standardise(rows))
     return {"reconstruction_error": float(errors.mean()),
@@ -257,7 +257,7 @@ class TaskVAE:
             return self.vae.posterior(self.standardise(steps))[0].mean(0).double().numpy()
 
 
-def fit_task_vae(task: TaskData, cfg: SimilarityConfig, seed: int) -> TaskVAE:
+def fit_task_vae(task: TaskData, cfg: TaskSimilarityConfig, seed: int) -> TaskVAE:
     rows = subsample(task.steps, cfg.max_transitions, task_seed(seed, task.task, "vae-subsample"))
     standardise = Standardiser.fit(rows, cfg.std_floor)
     generator = torch.Generator().manual_seed(task_seed(seed, task.task, "vae"))
@@ -279,7 +279,7 @@ def latent_distance(model: TaskVAE, a: np.ndarray, b: np.ndarray) -> float:
 
 
 def latent_measures(source_vae: TaskVAE, target_vae: TaskVAE, source: TaskData, target: TaskData,
-                    cfg: SimilarityConfig, seed: int) -> dict[str, float]:
+                    cfg: TaskSimilarityConfig, seed: int) -> dict[str, float]:
     src = subsample(source.steps, cfg.max_transitions, task_seed(seed, source.task, "vae-subsample"))
     tgt = subsample(target.steps, cfg.max_transitions, task_seed(seed, target.task, "vae-subsample"))
     under_source = latent_distance(source_vae, src, tgt)
@@ -323,3 +323,44 @@ def set_threads(threads: int) -> None:
 
 def is_number(value) -> bool:
     return isinstance(value, float) and math.isfinite(value)
+
+
+# ----------------------------------------------------------------------------- report
+
+
+def build_report(rows: list[dict], params: dict) -> dict:
+    return {"params": params, "table_latent_distance": "latent_distance (both sets encoded by the source's VAE)",
+            "pairs": rows, "pearson": correlations(rows), "paper_pearson": PAPER_PEARSON}
+
+
+def format_value(value, digits: int) -> str:
+    return f"{value:.{digits}f}" if isinstance(value, float) else ("-" if value is None else str(value))
+
+
+def render_markdown(report: dict) -> str:
+    """The report as a Markdown table with the paper's values beside, and the Pearson table."""
+    lines = ["# Task similarity vs CPA accuracy (paper Appendix F.1)", "",
+             "RE: mean RBM reconstruction error of the target's (s, a, s') under the source's RBM "
+             "(source-standardised units); JSD: Jensen-Shannon distance between the per-transition error "
+             "histograms of held-out source and target transitions; LD: latent distance under the source's "
+             "VAE (the table's column); LD sym: averaged with the target's VAE. CPA acc. from "
+             "<labels-dir>/<source>-<target>-cpa.json. The paper's RE scale is not reproducible; compare orderings.", "",
+             "| Source | Target | RE | JSD | LD | LD sym | CPA acc. (%) | paper RE | paper LD | paper CPA acc. (%) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    fmt = format_value
+    for row in report["pairs"]:
+        paper = row["paper"] or {}
+        acc = row["cpa_accuracy"]
+        cells = ([row["reason"]] + [""] * 3) if not row["applicable"] else \
+            [fmt(row["reconstruction_error"], 1), fmt(row["jsd"], 3), fmt(row["latent_distance"], 2),
+             fmt(row["latent_distance_symmetric"], 2)]
+        lines.append("| " + " | ".join([row["source"], row["target"], *cells,
+                                        fmt(None if acc is None else 100 * acc, 1),
+                                        fmt(paper.get("reconstruction_error"), 1), fmt(paper.get("latent_distance"), 2),
+                                        fmt(paper.get("cpa_accuracy"), 1)]) + " |")
+    pearson = report["pearson"]
+    lines += ["", "| Pearson r (CPA acc. vs ...) | ours | pairs | paper |", "|---|---:|---:|---:|"]
+    for measure in ("reconstruction_error", "jsd", "latent_distance", "latent_distance_symmetric"):
+        lines.append(f"| {measure} | {fmt(pearson[measure], 3)} | {pearson[f'{measure}_pairs']} | "
+                     f"{fmt(report['paper_pearson'].get(measure), 2)} |")
+    return "\n".join(lines) + "\n"

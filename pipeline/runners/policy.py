@@ -1,0 +1,89 @@
+"""policy@<run> (and control@<target>): IQL on the target dataset with one run's rewards, all seeds
+batched in one model, with a learning curve from periodic evaluation."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from pipeline import not_applicable
+from pipeline.artifacts import ArtifactError, read_store
+from pipeline.config import Config, IQLConfig, resolve_device, to_params
+from pipeline.runners.policy_folder import save_run, train_with_curve, write_not_applicable
+
+REWARD_SOURCES = ("ground-truth", "constant")  # --rewards values that name no store
+
+
+@dataclass(frozen=True)
+class PolicyPaths:
+    target: Path  # target store
+    rewards: str  # a rewards store (data/rewards/<run>/rewards.zarr), ground-truth or constant
+    out: Path  # policy folder (policy.pt, train.json); its name is the run's name
+    curves: Path  # learning-curve TSV (JSON beside)
+    seeds: tuple[int, ...] | None = None  # None: the rewards store's seeds, else params seed
+
+
+def run(cfg: Config, paths: PolicyPaths) -> str:
+    """Train IQL for every seed at once and write the policy folder, the curve and the timings."""
+    import torch
+
+    from pipeline.rl.iql import BatchedIQL, offline_data, train_iql
+
+    if paths.rewards not in REWARD_SOURCES and (reason := not_applicable.folder_reason(Path(paths.rewards).parent)):
+        return write_not_applicable(paths.out, paths.curves, reason)
+    seeds = list(paths.seeds) if paths.seeds is not None else default_seeds(paths.rewards, cfg.seed)
+    if cfg.iql.threads:
+        torch.set_num_threads(cfg.iql.threads)
+    device = resolve_device(cfg.device)
+    store = read_store(paths.target, "target")
+    reward_matrix, reward_meta = resolve_rewards(paths.rewards, store.arrays, seeds, cfg.iql)
+    data = offline_data(store.arrays, reward_matrix, device)
+    task, obs_dim, action_dim = store.attrs["task"], store.attrs["obs_dim"], store.attrs["action_dim"]
+    model = BatchedIQL(cfg.iql.for_task(task), seeds, obs_dim, action_dim, device)
+    curve, elapsed = train_with_curve(
+        model, lambda curve_success: train_iql(model, data, cfg.iql.steps, cfg.iql.eval_interval, curve_success),
+        store, cfg, device)
+    meta = {"task": task, "target": str(paths.target), "obs_dim": obs_dim, "action_dim": action_dim, **reward_meta,
+            "params": {"seed": cfg.seed, "device": cfg.device, "iql": to_params(cfg.iql), "eval": to_params(cfg.eval)}}
+    return save_run(model, meta, curve, cfg.iql.steps, paths.out, paths.curves, "policy", elapsed, device)
+
+
+def default_seeds(rewards: str, base_seed: int) -> list[int]:
+    """A run's policy seeds are its reward models' seeds: read them from the rewards store."""
+    if rewards in REWARD_SOURCES:
+        return [base_seed]
+    return [int(s) for s in read_store(rewards, "rewards")["seeds"]]
+
+
+def resolve_rewards(spec: str, arrays: dict[str, np.ndarray], seeds: Sequence[int], cfg: IQLConfig) -> tuple[np.ndarray, dict]:
+    """Per-seed rewards ``(S, N)`` from ``ground-truth``, ``constant`` (the label-free control:
+    zero everywhere, so IQL reduces to behaviour cloning of the whole dataset) or a rewards store
+    written by the reward stage (already normalised there, rows matched to ``seeds``)."""
+    from pipeline.rl.iql import ground_truth_rewards
+
+    n, s = len(arrays["actions"]), len(seeds)
+    if spec == "ground-truth":
+        row = ground_truth_rewards(arrays["rewards"], arrays["episode_id"], cfg.normalise_ground_truth)
+        return np.tile(row, (s, 1)), {"rewards": "ground-truth", "normalised": cfg.normalise_ground_truth}
+    if spec == "constant":
+        return np.zeros((s, n), dtype=np.float32), {"rewards": "constant", "value": 0.0}
+    return _stored_rewards(spec, n, seeds)
+
+
+def _stored_rewards(path: str, n: int, seeds: Sequence[int]) -> tuple[np.ndarray, dict]:
+    """The reward stage's ``normalised`` rewards ``(S, N)``, rows picked by its ``seeds`` array."""
+    store = read_store(path, "rewards")
+    rewards = store["normalised"]
+    if rewards.shape[1] != n:
+        raise ArtifactError(f"{path}: rewards cover {rewards.shape[1]} transitions, the target store has {n}")
+    stored_seeds = [int(x) for x in store["seeds"]]
+    missing = [x for x in seeds if x not in stored_seeds]
+    if missing:
+        raise ArtifactError(f"{path}: no reward model for seeds {missing} (store has seeds {stored_seeds})")
+    rows = [stored_seeds.index(x) for x in seeds]
+    meta = {"rewards": str(path), "reward_model": store.attrs.get("model"), "labels": store.attrs.get("labels"),
+            "reward_scale": [float(store["scale"][r]) for r in rows]}
+    return rewards[rows].astype(np.float32), meta
