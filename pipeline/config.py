@@ -393,8 +393,6 @@ class VideoConfig(Section):
 
 CostName = Literal["euclidean", "cosine"]
 LabelMethod = Literal[label_registry.names()]  # the registered methods, in registry order
-# each method's params group, re-exported (pipeline/labels/cpa.py reads FusedCPAConfig from here)
-FusedCPAConfig, CPARankConfig, RandomPriorConfig = (label_registry.get(m).params for m in ("cpa_fused", "cpa_rank", "random_prior"))
 
 
 class CPAConfig(Section):

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.config import CPAConfig, FusedCPAConfig
+from pipeline.config import CPAConfig
+from pipeline.labels.registry import FusedCPAConfig
 from pipeline.labels.gw import GWResult, GWSettings, entropic_gw_batch, scale_costs
 from pipeline.labels.pairs import (CPAProblemSet, LabelingError, LabelSet, Segments, assemble, batches_needed, pairwise_cost,
                                    plan_orientation)
