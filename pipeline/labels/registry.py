@@ -96,10 +96,20 @@ class LabelMethod:
     column: str  # short name in the results table, e.g. "CPA" -> "PT+CPA"
     summary: str
     params: type[Section]  # the model of its params group labels.<name>
+    # "module:function" (source_attrs, target_attrs) -> reason or None, for a method undefined on some
+    # pairs of one suite (the paper's "N/A"); None: defined on every such pair
+    applicability: str | None = None
 
     def build(self) -> Callable:
-        module, _, function = self.builder.partition(":")
-        return getattr(importlib.import_module(module), function)
+        return _load(self.builder)
+
+    def not_applicable_reason(self, source_attrs: dict, target_attrs: dict) -> str | None:
+        return None if self.applicability is None else _load(self.applicability)(source_attrs, target_attrs)
+
+
+def _load(name: str) -> Callable:
+    module, _, function = name.partition(":")
+    return getattr(importlib.import_module(module), function)
 
 
 METHODS: dict[str, LabelMethod] = {m.name: m for m in (
@@ -108,7 +118,8 @@ METHODS: dict[str, LabelMethod] = {m.name: m for m in (
     LabelMethod("noisy", "pipeline.labels.methods:noisy_method", "baseline", "Noisy",
                 "the oracle with a fraction of labels flipped", NoisyLabelsConfig),
     LabelMethod("similarity", "pipeline.labels.methods:similarity_method", "baseline", "Sim",
-                "PT+Sim: label of the nearest source pair, no OT", NoKnobsConfig),
+                "PT+Sim: label of the nearest source pair, no OT", NoKnobsConfig,
+                "pipeline.labels.similarity:not_applicable_reason"),
     LabelMethod("cpa", "pipeline.labels.methods:cpa_method", "transfer", "CPA",
                 "the paper's CPA: entropic GW on raw segments, Eq. 6", NoKnobsConfig),
     LabelMethod("cpa_fused", "pipeline.labels.methods:cpa_fused_method", "transfer", "CPA-fused",

@@ -58,15 +58,14 @@ def not_applicable(method: str, source: str, target: str, source_attrs: dict, ta
     """Why ``method`` is undefined for this pair (the paper's "N/A"), or None.
 
     Pairs across suites (Meta-World <-> Robomimic) share no action space, so no method applies;
-    PT+Sim also needs equal observation sizes (Square 53 -> Lift 49 dims is N/A, as in the paper).
+    within a suite a method may declare its own rule in the registry (``applicability``): PT+Sim
+    needs equal observation sizes (Square 53 -> Lift 49 dims is N/A, as in the paper).
     """
-    from pipeline.labels.similarity import not_applicable_reason
+    from pipeline.labels.registry import get
 
     if cross_suite(source, target):
         return f"{source} and {target} are from different suites ({suite_titles(source, target)}): no shared action space"
-    if method == "similarity":
-        return not_applicable_reason(source_attrs, target_attrs)
-    return None
+    return get(method).not_applicable_reason(source_attrs, target_attrs)
 
 
 def _write_not_applicable(paths: LabelsPaths, reason: str, cfg: Config, fingerprint: str) -> str:

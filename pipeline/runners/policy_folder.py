@@ -79,9 +79,11 @@ def train_with_curve(model: BatchedIQL, train: Callable[[Callable], list[dict]],
         return evaluate_policies(torch_policy(m.act, device), n, episodes, pool, cfg.eval.env_seed).success_rate
 
     start = time.perf_counter()
-    curve = train(curve_success)
-    elapsed = time.perf_counter() - start
-    pool.close()
+    try:
+        curve = train(curve_success)
+        elapsed = time.perf_counter() - start
+    finally:
+        pool.close()  # also when training fails: the pool's environments hold renderer and simulator state
     return curve, elapsed
 
 
