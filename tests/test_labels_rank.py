@@ -12,8 +12,9 @@ from pipeline.labels import registry
 from pipeline.labels.anchors import labels_from_scores, novelty_scores
 from pipeline.labels.cpa import transfer_scores
 from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
-from pipeline.labels.pairs import pairwise_cost
-from pipeline.labels.rank import aggregate, anchored_gw_scores, anchored_problems, fuse_ranks, plan_scores, source_win_rate
+from pipeline.labels.pairs import CPAProblemSet, Segments, pairwise_cost
+from pipeline.labels.rank import (aggregate, anchored_gw_scores, anchored_problems, fuse_ranks, plan_scores, shared_features,
+                                  shared_layouts, source_win_rate)
 
 SETTINGS = GWSettings(epsilon=0.05, max_iter=200, tol=1e-9, sinkhorn_max_iter=2000, sinkhorn_tol=1e-6, marginal_tol=1e-3)
 
@@ -109,3 +110,30 @@ def test_registry_names_the_config_schema_and_builds_every_method():
         registry.get("nope")
     for method in registry.METHODS.values():
         assert callable(method.build())
+
+
+def _problems_of(source_task: str, target_task: str) -> CPAProblemSet:
+    seg = Segments(np.zeros((1, 2, 3)), np.zeros((1, 2, 4)), np.zeros(1))
+    return CPAProblemSet(seg, seg, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)), np.zeros(1, np.int64), None,
+                         target_task, source_task)
+
+
+def test_shared_layouts_come_from_the_suite_of_both_tasks():
+    square, lift = shared_layouts(_problems_of("square-mh", "lift-mh"))  # (source, target)
+    # Robomimic: object xyz first; eef after the object vector (Lift 10, Square 14) and 4 x 7 joint values
+    assert (square[0], square[1]) == (slice(42, 45), slice(0, 3)) and lift[0] == slice(38, 41)
+    assert shared_layouts(_problems_of("faucet-close", "window-open")) == ((slice(0, 3), slice(4, 7)),) * 2
+    assert shared_layouts(_problems_of("square-mh", "window-open")) is None  # across suites: nothing shared
+    assert shared_layouts(_problems_of("", "window-open")) is None
+
+
+def test_hand_object_features_read_the_layout():
+    obs = np.zeros((2, 3, 8))
+    obs[0, :, 5:8] = [[3.0, 4.0, 0.0], [0.0, 0.0, 1.0], [6.0, 8.0, 0.0]]  # hand; the object stays at the origin 0:3
+    obs[1, :, 5:8] = 1.0
+    seg = Segments(obs, np.ones((2, 3, 2)), np.zeros(2))
+    layout = (slice(5, 8), slice(0, 3))
+    got = shared_features(seg, ("hand_object_distance", "hand_object_min_distance", "action_magnitude"), layout)
+    np.testing.assert_allclose(got, [[16 / 3, 1.0, np.sqrt(2)], [np.sqrt(3), np.sqrt(3), np.sqrt(2)]])
+    with pytest.raises(ValueError, match="does not fit observations of 8 dims"):
+        shared_features(seg, ("hand_speed",), (slice(7, 10), slice(0, 3)))

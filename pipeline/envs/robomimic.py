@@ -70,6 +70,12 @@ def obs_dim(task: str) -> int:
     return OBJECT_DIMS[base_task(task)] + ROBOT_DIMS
 
 
+def eef_pos_slice(task: str) -> slice:
+    """``robot0_eef_pos`` in the flat observation: after the object vector and the 4 x 7 joint keys."""
+    start = OBJECT_DIMS[base_task(task)] + 4 * 7
+    return slice(start, start + 3)
+
+
 def env_kwargs(task: str, horizon: int) -> dict:
     """robosuite.make keyword arguments (also recorded as ``env_args`` in the hdf5 files)."""
     from robosuite.controllers import load_composite_controller_config

@@ -179,6 +179,7 @@ class CPAProblemSet:
     assignment: np.ndarray  # (K,) K-means cluster of every target segment
     sampler: PairSampler
     target_task: str = ""  # the target env, for methods that roll it out (label-free anchors)
+    source_task: str = ""  # the source task (its suite's observation layout)
 
 
 def prepare(source_store: Store, target_store: Store, cfg: CPAConfig, seed: int) -> CPAProblemSet:
@@ -190,7 +191,7 @@ def prepare(source_store: Store, target_store: Store, cfg: CPAConfig, seed: int)
     sampler = PairSampler(assignment, cfg.batch_size, np.random.default_rng(seed))
     return CPAProblemSet(source, target, source_preferences(source_store),
                          segment_features(source, cfg.normalise), target_features, assignment, sampler,
-                         str(target_store.attrs["task"]))
+                         str(target_store.attrs["task"]), str(source_store.attrs["task"]))
 
 
 @dataclass

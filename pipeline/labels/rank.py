@@ -13,8 +13,9 @@ w.r.t. the random rollouts' states (:func:`pipeline.labels.anchors.novelty_score
    where ``v_i`` is i's source win rate scaled to [0, 1]: anchors are pinned to the source's
    least-preferred segments, which fixes the orientation that plain GW leaves to chance;
    with ``shared_features`` the target columns also pay a cross-task cost: the distance between
-   source and target segments on descriptors every Meta-World task shares (hand-object distance,
-   hand speed, action size), so a target segment goes to the source rows it resembles;
+   source and target segments on descriptors every task of a suite shares (hand-object distance,
+   hand speed, action size; the suite says where hand and object sit), so a target segment goes
+   to the source rows it resembles;
 3. a segment's score in a problem is the plan-weighted source win rate of the rows it receives,
    s_j = sum_i T_ij v_i / sum_i T_ij; its final score is the mean over its problems (rank
    aggregation: pairs inside one K-means cluster are ordered too, no coin flip);
@@ -73,34 +74,47 @@ def aggregate(problems: np.ndarray, scores: np.ndarray, count: int) -> np.ndarra
     return total / np.maximum(seen, 1.0)
 
 
-# Meta-World's observation layout (shared by every task): hand xyz at 0:3, the first object's xyz at 4:7
-HAND, OBJECT = slice(0, 3), slice(4, 7)
+Layout = tuple[slice, slice]  # (hand xyz, object xyz) in a task's observation (Suite.hand_object_layout)
 
 
-def _hand_object(segments: Segments) -> np.ndarray:
-    return np.linalg.norm(segments.observations[:, :, HAND] - segments.observations[:, :, OBJECT], axis=2)
+def _hand_object(segments: Segments, layout: Layout) -> np.ndarray:
+    hand, obj = layout
+    return np.linalg.norm(segments.observations[:, :, hand] - segments.observations[:, :, obj], axis=2)
 
 
-SHARED_FEATURES = {  # per segment, in units every Meta-World task shares (metres, action units)
-    "hand_object_distance": lambda seg: _hand_object(seg).mean(axis=1),
-    "hand_object_min_distance": lambda seg: _hand_object(seg).min(axis=1),
-    "hand_speed": lambda seg: np.linalg.norm(np.diff(seg.observations[:, :, HAND], axis=1), axis=2).mean(axis=1),
-    "action_magnitude": lambda seg: np.linalg.norm(seg.actions, axis=2).mean(axis=1),
+def _hand_speed(segments: Segments, layout: Layout) -> np.ndarray:
+    return np.linalg.norm(np.diff(segments.observations[:, :, layout[0]], axis=1), axis=2).mean(axis=1)
+
+
+SHARED_FEATURES = {  # per segment, in units every task of a suite shares (metres, action units)
+    "hand_object_distance": lambda seg, layout: _hand_object(seg, layout).mean(axis=1),
+    "hand_object_min_distance": lambda seg, layout: _hand_object(seg, layout).min(axis=1),
+    "hand_speed": _hand_speed,
+    "action_magnitude": lambda seg, layout: np.linalg.norm(seg.actions, axis=2).mean(axis=1),
 }
 
 
-def metaworld_layout(problems: CPAProblemSet) -> bool:
-    """Both tasks have Meta-World's 39-dim observations (hand 0:3, object 4:7); Robomimic's differ."""
-    return problems.source.observations.shape[2] == problems.target.observations.shape[2] == 39
+def shared_layouts(problems: CPAProblemSet) -> tuple[Layout, Layout] | None:
+    """The source's and the target's hand/object layouts, where both tasks are of one suite that
+    defines one (Meta-World, Robomimic); ``None`` otherwise (no shared descriptors)."""
+    from pipeline.suites import suite_for
+
+    if not problems.source_task or not problems.target_task:
+        return None
+    source_suite, target_suite = suite_for(problems.source_task), suite_for(problems.target_task)
+    if source_suite is not target_suite:
+        return None
+    layouts = source_suite.hand_object_layout(problems.source_task), target_suite.hand_object_layout(problems.target_task)
+    return None if None in layouts else layouts
 
 
-def shared_features(segments: Segments, names: tuple[str, ...]) -> np.ndarray:
-    """(K, F) descriptors comparable across Meta-World tasks (hand, object and action only)."""
-    if names and segments.observations.shape[2] < OBJECT.stop:
-        raise ValueError(f"labels.cpa_rank.shared_features {list(names)} need Meta-World's observation layout "
-                         f"(hand 0:3, object 4:7); these observations have {segments.observations.shape[2]} dims: "
-                         "set shared_features: [] for this suite")
-    return np.stack([SHARED_FEATURES[n](segments).astype(np.float64) for n in names], axis=1)
+def shared_features(segments: Segments, names: tuple[str, ...], layout: Layout) -> np.ndarray:
+    """(K, F) descriptors comparable across the tasks of a suite (hand, object and action only)."""
+    width = segments.observations.shape[2]
+    if names and max(layout[0].stop, layout[1].stop) > width:
+        raise ValueError(f"labels.cpa_rank.shared_features {list(names)}: the hand/object layout {layout} does not fit "
+                         f"observations of {width} dims")
+    return np.stack([SHARED_FEATURES[n](segments, layout).astype(np.float64) for n in names], axis=1)
 
 
 def feature_cost(source: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -173,9 +187,11 @@ def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> Label
     value = source_win_rate(problems.prefs)
     settings = GWSettings.from_config(cfg.cpa, max_iter=knobs.max_iter, epsilon=knobs.epsilon)
     cross = None
-    names = knobs.shared_features if metaworld_layout(problems) else ()  # defined on Meta-World's layout only
+    layouts = shared_layouts(problems)
+    names = knobs.shared_features if layouts else ()  # where the suite places hand and object
     if names:
-        cross = feature_cost(shared_features(problems.source, names), shared_features(problems.target, names))
+        cross = feature_cost(shared_features(problems.source, names, layouts[0]),
+                             shared_features(problems.target, names, layouts[1]))
         cross = cross / max(cross.max(), 1e-12)
     per_problem, plans = anchored_gw_scores(problems.source_features, value, problems.target_features,
                                             segment_features(anchors, cfg.cpa.normalise), batches, anchor_index,

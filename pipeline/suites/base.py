@@ -60,6 +60,12 @@ class Suite:
         """One ``(cfg.size, cfg.size, 3)`` uint8 frame of the env's current state."""
         raise NotImplementedError
 
+    def hand_object_layout(self, task: str) -> tuple[slice, slice] | None:
+        """Where the end effector's and the first object's positions (xyz, metres) sit in the task's
+        observation vector, the same two things in every task of the suite: the cross-task
+        descriptors of ``labels.cpa_rank.shared_features`` read them. ``None``: no such layout."""
+        return None
+
     def iql_overrides(self, iql: IQLConfig) -> dict[str, Any]:
         """IQL settings that differ on this suite's targets (paper Table 4); none by default."""
         return {}

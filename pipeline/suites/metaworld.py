@@ -30,6 +30,9 @@ class MetaWorldSuite(Suite):
     def target_collector(self, cfg) -> str:
         return cfg.target.collector
 
+    def hand_object_layout(self, task: str) -> tuple[slice, slice]:
+        return slice(0, 3), slice(4, 7)  # every v3 task: hand xyz, gripper, then the first object's xyz
+
     def video_frame(self, env: MetaWorldEnv, cfg):
         import numpy as np
         from PIL import Image
