@@ -27,8 +27,12 @@ osmesa:
 run: setup osmesa
 	dvc repro
 
-test: setup osmesa  # pyproject's -ra prints the reason of every skipped test
-	pytest -q
+# the suite on TEST_WORKERS processes (pytest-xdist), each test file on one worker (its fixtures, the
+# Ray cluster of test_study_ray.py); every test pins torch to 1 thread (tests/conftest.py).
+# TEST_WORKERS=0 runs it in this process. pyproject's -ra prints the reason of every skipped test
+TEST_WORKERS ?= 2
+test: setup osmesa
+	pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=10
 
 bench: setup
 	python benchmarks/collection_throughput.py
