@@ -12,7 +12,8 @@ from pipeline.collect.robomimic_hdf5 import (LEVEL_VALUES, RobomimicFileError, d
                                              read_robomimic_hdf5, write_robomimic_hdf5)
 from pipeline.collect.robomimic_mh import generate_demos, operator_styles
 from pipeline.config import ConfigError
-from pipeline.envs.robomimic import OBS_KEYS, RobomimicEnv, obs_dim
+from pipeline.envs.robomimic import OBJECT_KEYS, OBS_KEYS, RobomimicEnv, base_task, obs_dim
+from pipeline.suites import suite_for
 from tests.conftest import tiny_config
 
 LINGER = tiny_config().robomimic.linger  # the quick profile's
@@ -37,6 +38,10 @@ def test_env_has_robomimic_layout(task, dims):
     assert obs.shape == (dims,) == (obs_dim(task),) and env.action_dim == 7
     # the relative object features are filled at reset (robosuite 1.5 leaves them zero otherwise)
     assert np.abs(obs[7:10]).sum() > 0.01
+    # the suite's hand/object layout (cpa_rank's shared descriptors) picks the eef and object positions
+    hand, obj = suite_for(task).hand_object_layout(task)
+    np.testing.assert_allclose(obs[hand], env.raw["robot0_eef_pos"], rtol=1e-6)
+    np.testing.assert_allclose(obs[obj], env.raw[OBJECT_KEYS[base_task(task)][0]], rtol=1e-6)
     step = env.step(np.full(7, 5.0))  # clipped into [-1, 1]
     assert step.obs.shape == (dims,) and not step.success and step.reward == 0.0
     assert 0.0 <= step.dense_reward <= 1.0

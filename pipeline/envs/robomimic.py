@@ -41,7 +41,11 @@ OBS_KEYS = (
     "robot0_gripper_qvel",
 )
 OBJECT_DIMS = {"lift": 10, "can": 14, "square": 14}
-ROBOT_DIMS = 7 * 4 + 3 + 4 + 2 + 2  # joint pos/cos/sin/vel, eef pos/quat, gripper qpos/qvel
+ROBOT_KEY_DIMS = {  # the robot's keys of OBS_KEYS and their widths (Panda: 7 joints, 2 fingers)
+    "robot0_joint_pos": 7, "robot0_joint_pos_cos": 7, "robot0_joint_pos_sin": 7, "robot0_joint_vel": 7,
+    "robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "robot0_gripper_qvel": 2,
+}
+ROBOT_DIMS = sum(ROBOT_KEY_DIMS.values())
 ACTION_DIM = 7
 CONTROL_FREQ = 20
 
@@ -70,10 +74,11 @@ def obs_dim(task: str) -> int:
     return OBJECT_DIMS[base_task(task)] + ROBOT_DIMS
 
 
-def eef_pos_slice(task: str) -> slice:
-    """``robot0_eef_pos`` in the flat observation: after the object vector and the 4 x 7 joint keys."""
-    start = OBJECT_DIMS[base_task(task)] + 4 * 7
-    return slice(start, start + 3)
+def key_slice(task: str, key: str) -> slice:
+    """Where ``key`` of :data:`OBS_KEYS` sits in the task's flat observation (:func:`flatten_obs`)."""
+    widths = {"object": OBJECT_DIMS[base_task(task)], **ROBOT_KEY_DIMS}
+    start = sum(widths[k] for k in OBS_KEYS[: OBS_KEYS.index(key)])
+    return slice(start, start + widths[key])
 
 
 def env_kwargs(task: str, horizon: int) -> dict:

@@ -6,7 +6,7 @@ IQL on its targets takes ``iql.robomimic`` (paper Table 4: beta 0.5, actor dropo
 
 from __future__ import annotations
 
-from pipeline.envs.robomimic import RobomimicEnv, eef_pos_slice, robomimic_tasks
+from pipeline.envs.robomimic import RobomimicEnv, key_slice, robomimic_tasks
 from pipeline.suites.base import Suite
 
 
@@ -28,7 +28,7 @@ class RobomimicSuite(Suite):
         return cfg.robomimic.collector
 
     def hand_object_layout(self, task: str) -> tuple[slice, slice]:
-        return eef_pos_slice(task), slice(0, 3)  # the object vector starts with the cube / can / nut position
+        return key_slice(task, "robot0_eef_pos"), slice(0, 3)  # the object vector starts with the cube / can / nut position
 
     def video_frame(self, env: RobomimicEnv, cfg):
         return env.render(camera=cfg.robomimic_camera, size=cfg.size)  # MuJoCo renders at the size asked
