@@ -30,14 +30,16 @@ target:                 # target@<task>
     action_noise_std: 0.1
   curriculum:           # collector: curriculum: a cheap stand-in for a PEBBLE run's buffers (issue 13)
     random_episodes: 4  # uniform-random episodes first (PEBBLE's seed steps)
-    episodes: 60        # the expert with competence rising linearly start -> final (1 - random-action prob.)
+    episodes: 236       # 4 + 236 episodes x 500 steps = 120k steps, the paper's PEBBLE budget on window-open / door-close
     start_competence: 0.0
     final_competence: 1.0
-    ramp_fraction: 1.0  # competence ramps over this share of the episodes, then plateaus at final_competence
+    ramp_fraction: 0.8  # competence ramps over this share of the episodes, then plateaus at final_competence; measured
+                        # on window-open (5 seeds x 10 episodes, 8000 IQL steps): ground truth 66%, constant-reward
+                        # control 16%; with 1.0 (a ramp over the whole run) ground truth 60% at 12k steps, control 0%
     random_hold: 10
     action_noise_std: 0.1
-    query_every: 5      # a feedback session every 5 episodes (PEBBLE: every 10 at 120k steps)
-    query_window: 25    # draws from the last 25 episodes (PEBBLE: 100 of 240)
+    query_every: 10     # a feedback session every 10 episodes, as PEBBLE at 120k steps
+    query_window: 100   # draws from the last 100 episodes, as PEBBLE (100 of 240)
   pebble:               # collector: pebble (issue 3): PEBBLE (BPref's Meta-World settings) on a scripted teacher
     budget: {steps: 30000, max_feedback: 500, reward_batch: 100}   # laptop-sized; paper: 120k-400k steps
     budgets: {}         # per-task overrides of budget, e.g. {door-close: {steps: ..., max_feedback: ..., reward_batch: ...}}
@@ -159,10 +161,10 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   max_weight: 100.0     # exp-advantage weights clipped, as IQL
   dropout: 0.0          # actor dropout (Robomimic: 0.1)
   tau: 0.005            # target-critic Polyak rate
-  # measured on the quick scripted window-open store (13/25 episodes succeed), seed 0, 20 eval episodes:
-  # ground truth 0.53 (8k-step run, 2 seeds), 0.65 (10k), 0.90 (20k); the constant-reward control 0.35
-  # (8k, 2 seeds), 0.40 (20k). Below ~10k steps IQL is behaviour cloning (advantage weights ~1).
-  steps: 6000           # gradient steps (PT's code: 1e6); the quick budget that fits 45 min on 2 cores
+  # measured on the quick curriculum window-open store (120k steps, 94 of 240 episodes succeed), 5 seeds x 10
+  # episodes: ground truth 66% at 8000 steps (a 12000-step run: 74% at 8k and 12k; expectile 0.9 54%; tau 0.02
+  # 28%), the constant-reward control 16%. Advantage weights spread slowly: std 0.3 at 2k, 0.8 at 8k, 1.3 at 12k.
+  steps: 8000           # gradient steps (PT's code: 1e6); the quick budget
   batch_size: 256
   eval_interval: 2000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
