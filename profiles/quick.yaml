@@ -162,8 +162,9 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   dropout: 0.0          # actor dropout (Robomimic: 0.1)
   tau: 0.005            # target-critic Polyak rate
   # measured on the quick curriculum window-open store (120k steps, 94 of 240 episodes succeed), 5 seeds x 10
-  # episodes: ground truth 66% at 8000 steps (a 12000-step run: 74% at 8k and 12k; expectile 0.9 54%; tau 0.02
-  # 28%), the constant-reward control 16%. Advantage weights spread slowly: std 0.3 at 2k, 0.8 at 8k, 1.3 at 12k.
+  # episodes: ground truth 66% at 8000 steps (a 12000-step run: 74% at 8k and 12k; tau 0.02: 28%), the
+  # constant-reward control 16%; the ground truth's advantage weights spread slowly (std 0.3 at 2k, 0.6 at 8k).
+  # On the store without a plateau, expectile 0.9 gave 54% at 12k (0.7: 60%). README: how the recipe was chosen.
   steps: 8000           # gradient steps (PT's code: 1e6); the quick budget
   batch_size: 256
   eval_interval: 2000   # learning-curve point every N steps
