@@ -78,7 +78,7 @@ def test_curriculum_target_grows_and_queries_recent_episodes(tmp_path):
     from pipeline.collect.curriculum import RANDOM_LEVEL as CURRICULUM_RANDOM, collect_curriculum, competence_schedule
 
     cfg = tiny_config(target={"collector": "curriculum", "num_segments": 24, "curriculum": {
-        "random_episodes": 1, "episodes": 4, "query_every": 2, "query_window": 2}}).target
+        "random_episodes": 1, "episodes": 4, "query_every": 2, "query_window": 2, "ramp_fraction": 1.0}}).target
     np.testing.assert_allclose(competence_schedule(cfg.curriculum), [0.0, 1 / 3, 2 / 3, 1.0])
     arrays, attrs = collect_curriculum("window-open", cfg, seed=0)
     assert attrs["collector"] == "curriculum" and attrs["num_episodes"] == 5
