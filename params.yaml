@@ -216,7 +216,7 @@ video:                  # reports/videos/<run>.gif of the final policy (needs li
   backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa
 
 pt:                     # reward@<run>: Preference Transformer (paper Table 3), shared by RPT and PT+Semi
-  embed_dim: 64         # paper: 256; 64 keeps a quick reward run near 2-3 min on 2 CPU cores
+  embed_dim: 64         # paper: 256; 64 keeps a quick reward run near 2-4 min on 2 CPU cores
   num_layers: 1
   num_heads: 4
   pref_attn_dim: 64     # query/key size of the preference attention layer (PT: 256)
