@@ -85,8 +85,9 @@ def exp_ref(commit: str, name: str) -> str:
 
 
 def _env() -> dict[str, str]:
-    """This Python's environment, with its scripts (dvc, pearl) first on PATH."""
-    return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
+    """This Python's environment, with its scripts (dvc, pearl) first on PATH and dvc's analytics off."""
+    return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
+            "DVC_NO_ANALYTICS": "1"}
 
 
 def _git(*args: str, cwd: str | Path | None = None) -> subprocess.CompletedProcess:
@@ -159,7 +160,7 @@ def remove_stale_clones(work_dir: Path, prefix: str) -> None:
     for path in work_dir.glob(f"{prefix}*"):
         pid = path.name[len(prefix):].split("-")[0]
         if pid.isdigit() and not _pid_alive(int(pid)):
-            shutil.rmtree(path, ignore_errors=True)
+            remove_tree(path)
 
 
 def _clone(origin: Origin, scratch: Path, log: Path) -> Path | str:
@@ -171,12 +172,31 @@ def _clone(origin: Origin, scratch: Path, log: Path) -> Path | str:
         steps.append((["dvc", "cache", "dir", "--local", origin.cache_dir], repo))
     if origin.dvc_remote:  # `dvc exp run --pull` pulls from the default remote
         steps.append((["dvc", "remote", "default", "--local", origin.dvc_remote], repo))
-    for cmd, cwd in steps:
+    for i, (cmd, cwd) in enumerate(steps):
         if run_logged(cmd, cwd, log) != 0:
             missing = cmd[1] == "checkout"
             return (f"commit {origin.commit[:7]} is not in {origin.git_remote}: push it there first" if missing
                     else f"{' '.join(cmd[:3])} failed")
+        if i == 1:  # checked out, before the first dvc command
+            quiet_dvc(repo)
     return repo
+
+
+def quiet_dvc(repo: Path) -> None:
+    """No update check or analytics in the clone: dvc runs both as detached daemons that write into
+    .dvc/tmp after dvc has exited, so they could recreate a clone while it is being removed."""
+    config = repo / ".dvc" / "config.local"
+    if (repo / ".dvc").is_dir():
+        config.write_text("[core]\n    check_update = false\n    analytics = false\n")
+
+
+def remove_tree(path: Path, tries: int = 5) -> None:
+    """rmtree that tries again when a late writer (a process of a killed attempt) refills the tree."""
+    for _ in range(tries):
+        shutil.rmtree(path, ignore_errors=True)
+        if not path.exists():
+            return
+        time.sleep(0.2)
 
 
 def _sigchld_ignored() -> bool:
@@ -235,7 +255,7 @@ def _run_experiment(origin: Origin, exp: Experiment) -> Outcome:
         rev = _git("rev-parse", "--verify", "--quiet", ref, cwd=repo).stdout.strip()
         return Outcome(exp.name, "done", time.monotonic() - start, rev=rev, node=node)
     finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        remove_tree(scratch)
         # again: a dead attempt's last processes may have written into its clone after the first
         # removal, until the raylet's subreaper killed them
         remove_stale_clones(work_dir, prefix)
