@@ -280,6 +280,7 @@ stages:
       - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
+      - pipeline/env_workers.py  # evaluation's environment worker processes
       - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -325,6 +326,7 @@ stages:
         - pipeline/runners/policy_folder.py
         - pipeline/not_applicable.py
         - pipeline/evaluate.py
+        - pipeline/env_workers.py  # evaluation's environment worker processes
         - pipeline/rl/__init__.py
         - pipeline/rl/iql.py
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -369,6 +371,7 @@ stages:
       - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
+      - pipeline/env_workers.py  # evaluation's environment worker processes
       - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -407,6 +410,7 @@ stages:
         - pipeline/runners/policy_folder.py
         - pipeline/not_applicable.py
         - pipeline/evaluate.py
+        - pipeline/env_workers.py  # evaluation's environment worker processes
         - pipeline/rl/__init__.py
         - pipeline/rl/iql.py
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -451,6 +455,7 @@ stages:
       - pipeline/runners/policy_folder.py
       - pipeline/not_applicable.py
       - pipeline/evaluate.py
+      - pipeline/env_workers.py  # evaluation's environment worker processes
       - pipeline/rl/__init__.py
       - pipeline/rl/iql.py
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
@@ -510,6 +515,7 @@ stages:
       - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/evaluate.py
+      - pipeline/env_workers.py  # evaluation's environment worker processes
       - pipeline/rl/__init__.py
       - pipeline/rl/ipl.py
       - pipeline/rl/iql.py
@@ -566,6 +572,7 @@ stages:
         - pipeline/reward   # the segment pairs of a label set (pipeline.reward.train)
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
         - pipeline/evaluate.py
+        - pipeline/env_workers.py  # evaluation's environment worker processes
         - pipeline/rl/__init__.py
         - pipeline/rl/ipl.py
         - pipeline/rl/iql.py

@@ -372,6 +372,8 @@ class EvalConfig(Section):
     episodes: int = Field(ge=1, le=100_000, description="final-evaluation episodes per seed")
     curve_episodes: int = Field(ge=1, le=100_000, description="episodes per seed at each learning-curve point")
     num_envs: int = Field(ge=1, le=1024, description="environments stepped together (batched inference)")
+    workers: int = Field(ge=1, le=256, description="processes that step those environments (1 = in this process); "
+                         "results do not depend on it")
     episode_length: int = Field(ge=1, le=500, description="steps per evaluation episode")
     env_seed: int = Field(ge=0, le=2**31 - 1, description="episode k runs on env seed env_seed + k")
 

@@ -48,21 +48,51 @@ class EvalResult:
 
 
 class EnvPool:
-    """``size`` environments of one task (its suite's), built once (0.5 s each) and reused across evaluations."""
+    """``size`` environments of one task (its suite's), built once (0.5 s each) and reused across
+    evaluations; with ``workers`` > 1 they step in that many processes (pipeline/env_workers.py)."""
 
-    def __init__(self, task: str, size: int, episode_length: int):
-        self.task, self.episode_length = task, episode_length
+    def __init__(self, task: str, size: int, episode_length: int, workers: int = 1):
+        self.task, self.size, self.episode_length = task, size, episode_length
         self.suite = suite_for(task)
-        self.envs = [self.suite.make_env(task, i, episode_length) for i in range(size)]
+        processes = max(1, min(workers, size))
+        local = list(range(0, size, processes))  # process 0's share: this process
+        self.envs = {slot: self.suite.make_env(task, slot, episode_length) for slot in local}
+        self._workers = None
+        if processes > 1:
+            from pipeline.env_workers import WorkerEnvs
+
+            self._workers = WorkerEnvs(task, [list(range(w, size, processes)) for w in range(1, processes)], episode_length)
+        self.obs_dim, self.action_dim = self.envs[0].obs_dim, self.envs[0].action_dim
 
     def start(self, slot: int, env_seed: int) -> np.ndarray:
-        env = self.envs[slot]
-        # after reseeding, the episode depends on env_seed only, not on the slot or its history (tests)
-        env.reseed(env_seed)
-        return env.reset()
+        return self.start_many({slot: env_seed})[slot]
+
+    def start_many(self, env_seeds: dict[int, int]) -> dict[int, np.ndarray]:
+        """Start an episode in each slot: ``{slot: env seed}`` -> ``{slot: first observation}``."""
+        def start_local(slot: int, env_seed: int) -> np.ndarray:
+            # after reseeding, the episode depends on env_seed only, not on the slot or its history (tests)
+            self.envs[slot].reseed(env_seed)
+            return self.envs[slot].reset()
+
+        return self._spread("start", env_seeds, start_local)
+
+    def step_many(self, actions: dict[int, np.ndarray]) -> dict[int, object]:
+        """One step in each slot: ``{slot: action}`` -> ``{slot: Step}``."""
+        return self._spread("step", actions, lambda slot, action: self.envs[slot].step(action))
+
+    def _spread(self, command: str, items: dict[int, object], local: Callable) -> dict[int, object]:
+        """The workers' slots to them first, then this process's own, then the workers' answers."""
+        if self._workers:
+            self._workers.send(command, {slot: x for slot, x in items.items() if slot not in self.envs})
+        answer = {slot: local(slot, x) for slot, x in items.items() if slot in self.envs}
+        if self._workers:
+            answer.update(self._workers.receive())
+        return answer
 
     def close(self) -> None:
-        for env in self.envs:
+        if self._workers:
+            self._workers.close()
+        for env in self.envs.values():
             env.close()
 
 
@@ -75,20 +105,24 @@ def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: 
     steps = np.zeros((num_seeds, episodes), dtype=np.int64)
     returns = np.zeros((num_seeds, episodes), dtype=np.float64)
     live: dict[int, tuple[int, int, int]] = {}  # slot -> (seed, episode, t)
-    obs = np.zeros((len(pool.envs), pool.envs[0].obs_dim), dtype=np.float32)
+    obs = np.zeros((pool.size, pool.obs_dim), dtype=np.float32)
     next_job = 0
     bar = tqdm(total=len(jobs), desc="evaluate", unit="ep", disable=not progress)
     while next_job < len(jobs) or live:
-        for slot in range(len(pool.envs)):
+        starting = {}
+        for slot in range(pool.size):
             if slot not in live and next_job < len(jobs):
                 seed, k = jobs[next_job]
-                obs[slot] = pool.start(slot, env_seed + k)
+                starting[slot] = env_seed + k
                 live[slot], next_job = (seed, k, 0), next_job + 1
+        for slot, first in pool.start_many(starting).items():
+            obs[slot] = first
         slots = sorted(live)
         actions = policy(np.broadcast_to(obs[slots], (num_seeds, len(slots), obs.shape[1])))
-        for i, slot in enumerate(slots):
+        stepped = pool.step_many({slot: actions[live[slot][0], i] for i, slot in enumerate(slots)})
+        for slot in slots:
             seed, k, t = live[slot]
-            step = pool.envs[slot].step(actions[seed, i])
+            step = stepped[slot]
             obs[slot], t = step.obs, t + 1
             returns[seed, k] += step.reward
             success[seed, k] |= step.success
@@ -119,7 +153,7 @@ def uniform_random_batch_policy(action_dim: int, seed: int) -> BatchPolicy:
 
 
 def make_pool(task: str, cfg: EvalConfig, jobs: int) -> EnvPool:
-    return EnvPool(task, min(cfg.num_envs, jobs), cfg.episode_length)
+    return EnvPool(task, min(cfg.num_envs, jobs), cfg.episode_length, cfg.workers)
 
 
 def write_curve(curve: list[dict], seeds: list[int], tsv: Path) -> tuple[Path, Path]:

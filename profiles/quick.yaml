@@ -200,6 +200,7 @@ eval:                   # evaluate@<run>: deterministic policy on seeded envs, s
   episodes: 50          # final evaluation, per seed
   curve_episodes: 10    # per seed at each learning-curve point
   num_envs: 10          # environments stepped together (batched inference)
+  workers: 2            # processes stepping them (1 = in this stage's process); results do not depend on it
   episode_length: 500
   env_seed: 1000000     # episode k of every seed runs on env seed env_seed + k
 
@@ -230,7 +231,8 @@ pt:                     # reward@<run>: Preference Transformer (paper Table 3), 
   holdout_fraction: 0.1 # 10% of the labels pick the best checkpoint (lowest held-out CE)
   eval_every: 1
   relabel_batch: 256     # windows per forward pass (memory: S x batch x heads x 4H^2 floats of attention)
-  threads: 1            # torch CPU threads (0 = all); 1 avoids OpenMP spin-waits on a shared CPU
+  threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time; 2 threads ran a 5-seed RPT
+                        # step 1.5x faster than 1 here (2.05 vs 3.12 s); use 1 when other jobs share the cores
 
 rpt:                    # Robust PT (Eq. 7-10), paper defaults
   lambda: 0.1           # weight of the sampled-reward CE

@@ -30,6 +30,8 @@ TINY = {
     # eager IQL: compiling costs ~20 s per model shape on this CPU; tests/test_iql_compile.py covers it;
     # one thread (the stages' subprocesses too), and 2 seeds per cell keep the suite's time
     "iql": {"compile": False, "threads": 1},
+    "pt": {"threads": 1},
+    "eval": {"workers": 1},  # in-process environments (tests/test_evaluate.py covers worker processes)
     "control": {"seeds": 2},
 }
 

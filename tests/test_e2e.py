@@ -28,7 +28,7 @@ def tiny_profile(path) -> None:
     for method in ("random_prior", "cpa_rank"):
         p["labels"][method].update(anchor_episodes=2, rollout_length=60)
     p["labels"]["num_labels"] = 12
-    p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2)
+    p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2, threads=1)
     p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32, threads=1)
     p["eval"].update(episodes=2, curve_episodes=1, num_envs=2, episode_length=60)
     p["video"]["enabled"] = False

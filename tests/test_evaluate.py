@@ -57,6 +57,33 @@ def test_evaluation_is_deterministic_and_pool_independent():
     assert (runs[0].steps[0][success[0]] < SHORT).all()  # episodes stop at their first success
 
 
+def test_worker_processes_give_the_in_process_result():
+    policy = expert_batch_policy([1.0, 0.5])
+    local = evaluate_policies(policy, 2, 6, EnvPool(TASK, 3, SHORT), env_seed=0)
+    pool = EnvPool(TASK, 3, SHORT, workers=2)
+    try:
+        assert sorted(pool.envs) == [0, 2] and (pool.obs_dim, pool.action_dim) == (39, 4)  # slot 1: the worker's
+        for _ in range(2):  # a reused worker pool too
+            spread = evaluate_policies(policy, 2, 6, pool, env_seed=0)
+            np.testing.assert_array_equal(local.success, spread.success)
+            np.testing.assert_array_equal(local.steps, spread.steps)
+            np.testing.assert_allclose(local.returns, spread.returns, rtol=0, atol=0)
+    finally:
+        pool.close()
+    assert local.success[0].any(), "the expert should succeed somewhere, or the comparison says little"
+
+
+def test_a_failing_environment_worker_names_the_failure():
+    from pipeline.env_workers import EnvWorkerError
+
+    pool = EnvPool(TASK, 2, SHORT, workers=2)
+    try:
+        with pytest.raises(EnvWorkerError, match="an environment worker failed"):
+            pool.step_many({1: np.ones(3, np.float32)})  # the worker's slot: a 3-dim action for a 4-dim env
+    finally:
+        pool.close()
+
+
 def test_random_policy_fails_and_summary_fields():
     result = evaluate_policies(uniform_random_batch_policy(4, seed=0), 3, 2, EnvPool(TASK, 3, 60), env_seed=0)
     summary = result.summary()

@@ -73,7 +73,7 @@ def train_with_curve(model: BatchedIQL, train: Callable[[Callable], list[dict]],
     ``eval.curve_episodes`` episodes of the store's task. Returns the curve and the training time."""
     n, episodes = model.num_seeds, cfg.eval.curve_episodes
     pool = make_pool(store.attrs["task"], cfg.eval, n * episodes)
-    check_env_dims(store, pool.envs[0])
+    check_env_dims(store, pool)
 
     def curve_success(m: BatchedIQL):
         return evaluate_policies(torch_policy(m.act, device), n, episodes, pool, cfg.eval.env_seed).success_rate
