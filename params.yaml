@@ -217,13 +217,14 @@ video:                  # reports/videos/<run>.gif of the final policy (needs li
   backend: auto         # MUJOCO_GL: auto = egl with CUDA, else osmesa
 
 pt:                     # reward@<run>: Preference Transformer (paper Table 3), shared by RPT and PT+Semi
-  embed_dim: 64         # paper: 256; 64 keeps a quick reward run near 2-4 min on 2 CPU cores
+  embed_dim: 64         # paper: 256; 64 keeps a quick reward run near 3-5 min on 2 CPU cores
   num_layers: 1
   num_heads: 4
   pref_attn_dim: 64     # query/key size of the preference attention layer (PT: 256)
   dropout: 0.1
   batch_size: 256
-  epochs: 40            # 100 labels -> 1 step per epoch
+  epochs: 80            # 100 labels -> 1 step per epoch; 40 underfit (RPT on the quick pair's cpa_rank labels: train-label
+                        # acc 0.80 at 40, 0.86 at 80; all-pairs oracle acc 0.713 -> 0.758, return Pearson 0.586 -> 0.656)
   lr: 1.0e-3            # paper: 1e-4 over thousands of steps; 40 steps need a larger rate
   weight_decay: 1.0e-4
   betas: [0.9, 0.99]
