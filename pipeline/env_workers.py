@@ -60,6 +60,8 @@ def _serve(conn, task: str, slots: list[int], episode_length: int) -> None:
             else:  # step
                 answer = {slot: envs[slot].step(action) for slot, action in payload}
             conn.send(("ok", answer))
+    except (KeyboardInterrupt, EOFError):  # Ctrl-C reaches the whole process group (the parent reports it); the parent is gone
+        pass
     except Exception:  # noqa: BLE001 - the parent raises it with the worker's traceback
         conn.send(("error", traceback.format_exc()))
     finally:

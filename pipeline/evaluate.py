@@ -49,7 +49,8 @@ class EvalResult:
 
 class EnvPool:
     """``size`` environments of one task (its suite's), built once (0.5 s each) and reused across
-    evaluations; with ``workers`` > 1 they step in that many processes (pipeline/env_workers.py)."""
+    evaluations; with ``workers`` > 1 they step in that many processes, this one included
+    (pipeline/env_workers.py). ``envs``: the environments of this process, by slot."""
 
     def __init__(self, task: str, size: int, episode_length: int, workers: int = 1):
         self.task, self.size, self.episode_length = task, size, episode_length
