@@ -10,9 +10,10 @@ Success is the task's success flag at any step; by default an episode stops at i
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
@@ -65,6 +66,10 @@ class EnvPool:
             self._workers = WorkerEnvs(task, [list(range(w, size, processes)) for w in range(1, processes)], episode_length)
         self.obs_dim, self.action_dim = self.envs[0].obs_dim, self.envs[0].action_dim
 
+    @property
+    def has_workers(self) -> bool:
+        return self._workers is not None
+
     def start(self, slot: int, env_seed: int) -> np.ndarray:
         return self.start_many({slot: env_seed})[slot]
 
@@ -101,6 +106,27 @@ def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: 
                       progress: bool = False, stop_on_success: bool = True) -> EvalResult:
     """Play ``episodes`` episodes for each of ``num_seeds`` policies on the pool's environments
     (``stop_on_success=False`` plays every episode to its end, for comparable returns)."""
+    with one_torch_thread(pool.has_workers):
+        return _evaluate(policy, num_seeds, episodes, pool, env_seed, progress, stop_on_success)
+
+
+@contextmanager
+def one_torch_thread(active: bool) -> Iterator[None]:
+    """One torch thread while worker processes step the environments: the policy's forward pass is
+    small, and a second OpenMP thread spinning after it takes the core a worker steps on (measured
+    here, 5 seeds x 10 episodes of a trained policy: 16-24 s with 2 torch threads, 9 s with 1)."""
+    before = torch.get_num_threads()
+    if active:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if active:
+            torch.set_num_threads(before)
+
+
+def _evaluate(policy: BatchPolicy, num_seeds: int, episodes: int, pool: EnvPool, env_seed: int, progress: bool,
+              stop_on_success: bool) -> EvalResult:
     jobs = [(seed, k) for k in range(episodes) for seed in range(num_seeds)]
     success = np.zeros((num_seeds, episodes), dtype=bool)
     steps = np.zeros((num_seeds, episodes), dtype=np.int64)
