@@ -28,7 +28,7 @@ def tiny_robomimic_params(repo_root: Path, path: Path) -> Path:
     p["robomimic"].update(demos_per_operator=1, levels=["better", "okay"], horizons={"lift": 80, "can": 80, "square": 80},
                           segment_length=20, num_segments=30)
     p["labels"].update(num_labels=12, methods=["scripted", "similarity", "cpa"])
-    p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2)
+    p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2, threads=1)
     p["iql"].update(hidden=[32, 32], steps=40, eval_interval=20, batch_size=32)
     p["eval"].update(episodes=2, curve_episodes=1, num_envs=1, episode_length=30)
     p["video"]["enabled"] = False
