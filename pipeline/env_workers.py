@@ -5,10 +5,9 @@ evaluating one, the others are workers that answer two batched commands, start e
 reset) and step. The parent sends every worker its command, steps its own share meanwhile, then
 reads the answers. Both sides poll briefly before they block, because a process blocked on a
 VM's idle core wakes late (measured: 2 blocking workers stepped 10 environments no faster than
-one process did). An
-episode depends only on its env seed (the environment is reseeded before every reset), so which
-process plays it changes nothing: a pool with workers gives the same results as one without
-(tests/test_evaluate.py). This module imports no torch: a worker starts in under a second.
+one process did). An episode depends only on its env seed (the environment is reseeded before
+every reset), so which process plays it changes nothing: a pool with workers gives the same
+results as one without (tests/test_evaluate.py). This module imports no torch: a worker starts in under a second.
 """
 
 from __future__ import annotations

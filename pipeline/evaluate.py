@@ -114,7 +114,8 @@ def evaluate_policies(policy: BatchPolicy, num_seeds: int, episodes: int, pool: 
 def one_torch_thread(active: bool) -> Iterator[None]:
     """One torch thread while worker processes step the environments: the policy's forward pass is
     small, and a second OpenMP thread spinning after it takes the core a worker steps on (measured
-    here, 5 seeds x 10 episodes of a trained policy: 16-24 s with 2 torch threads, 9 s with 1)."""
+    in the quick repro, same policies and results: each evaluation stage took 2.0-3.0x as long with
+    2 torch threads as with 1)."""
     before = torch.get_num_threads()
     if active:
         torch.set_num_threads(1)

@@ -85,9 +85,8 @@ def exp_ref(commit: str, name: str) -> str:
 
 
 def _env() -> dict[str, str]:
-    """This Python's environment, with its scripts (dvc, pearl) first on PATH and dvc's analytics off."""
-    return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}",
-            "DVC_NO_ANALYTICS": "1"}
+    """This Python's environment, with its scripts (dvc, pearl) first on PATH."""
+    return {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
 
 
 def _git(*args: str, cwd: str | Path | None = None) -> subprocess.CompletedProcess:
@@ -166,28 +165,33 @@ def remove_stale_clones(work_dir: Path, prefix: str) -> None:
 def _clone(origin: Origin, scratch: Path, log: Path) -> Path | str:
     """A clone of the origin at the queued commit, using the shared cache; or why there is none."""
     repo = scratch / "repo"
-    steps = [(["git", "clone", "--quiet", "--no-checkout", origin.git_remote, str(repo)], scratch),
-             (["git", "checkout", "--quiet", "--detach", origin.commit], repo)]
+    checkout = [(["git", "clone", "--quiet", "--no-checkout", origin.git_remote, str(repo)], scratch),
+                (["git", "checkout", "--quiet", "--detach", origin.commit], repo)]
+    configure = []
     if origin.cache_dir:
-        steps.append((["dvc", "cache", "dir", "--local", origin.cache_dir], repo))
+        configure.append(["dvc", "cache", "dir", "--local", origin.cache_dir])
     if origin.dvc_remote:  # `dvc exp run --pull` pulls from the default remote
-        steps.append((["dvc", "remote", "default", "--local", origin.dvc_remote], repo))
-    for i, (cmd, cwd) in enumerate(steps):
-        if run_logged(cmd, cwd, log) != 0:
-            missing = cmd[1] == "checkout"
-            return (f"commit {origin.commit[:7]} is not in {origin.git_remote}: push it there first" if missing
-                    else f"{' '.join(cmd[:3])} failed")
-        if i == 1:  # checked out, before the first dvc command
-            quiet_dvc(repo)
-    return repo
+        configure.append(["dvc", "remote", "default", "--local", origin.dvc_remote])
+    failed = _first_failure(checkout, log)
+    if failed:
+        missing = failed[1] == "checkout"
+        return (f"commit {origin.commit[:7]} is not in {origin.git_remote}: push it there first" if missing
+                else f"{' '.join(failed[:3])} failed")
+    quiet_dvc(repo)  # before the first dvc command
+    failed = _first_failure([(cmd, repo) for cmd in configure], log)
+    return f"{' '.join(failed[:3])} failed" if failed else repo
+
+
+def _first_failure(steps: list[tuple[list[str], Path]], log: Path) -> list[str] | None:
+    """Run the commands in order until one fails; that one, or None."""
+    return next((cmd for cmd, cwd in steps if run_logged(cmd, cwd, log) != 0), None)
 
 
 def quiet_dvc(repo: Path) -> None:
     """No update check or analytics in the clone: dvc runs both as detached daemons that write into
     .dvc/tmp after dvc has exited, so they could recreate a clone while it is being removed."""
-    config = repo / ".dvc" / "config.local"
     if (repo / ".dvc").is_dir():
-        config.write_text("[core]\n    check_update = false\n    analytics = false\n")
+        (repo / ".dvc" / "config.local").write_text("[core]\n    check_update = false\n    analytics = false\n")
 
 
 def remove_tree(path: Path, tries: int = 5) -> None:

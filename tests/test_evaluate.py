@@ -67,7 +67,7 @@ def test_worker_processes_give_the_in_process_result():
             spread = evaluate_policies(policy, 2, 6, pool, env_seed=0)
             np.testing.assert_array_equal(local.success, spread.success)
             np.testing.assert_array_equal(local.steps, spread.steps)
-            np.testing.assert_allclose(local.returns, spread.returns, rtol=0, atol=0)
+            np.testing.assert_array_equal(local.returns, spread.returns)
     finally:
         pool.close()
     assert local.success[0].any(), "the expert should succeed somewhere, or the comparison says little"
