@@ -229,7 +229,9 @@ pt:                     # reward@<run>: Preference Transformer (paper Table 3), 
   weight_decay: 1.0e-4
   betas: [0.9, 0.99]
   warmup_fraction: 0.1  # linear warm-up, then cosine decay to 0
-  holdout_fraction: 0.1 # 10% of the labels pick the best checkpoint (lowest held-out CE)
+  holdout_fraction: 0.1 # 10% of the labels held out: the held-out metrics
+  checkpoint: final     # final | best_heldout (lowest held-out CE). 10 held-out labels are too few to choose by: on the
+                        # quick pair best_heldout kept epoch 0 (an untrained model) for 1 of 5 seeds of PT, PT+CPA and RPT+CPA
   eval_every: 1
   relabel_batch: 256     # windows per forward pass (memory: S x batch x heads x 4H^2 floats of attention)
   threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time; 2 threads ran a 5-seed RPT

@@ -251,7 +251,9 @@ class PTConfig(Section):
     weight_decay: float = Field(ge=0.0, le=1.0)
     betas: tuple[float, float]
     warmup_fraction: float = Field(ge=0.0, lt=1.0, description="share of steps of linear warm-up before the cosine decay")
-    holdout_fraction: float = Field(gt=0.0, lt=1.0, description="labels held out to pick the best checkpoint")
+    holdout_fraction: float = Field(gt=0.0, lt=1.0, description="labels held out: held-out metrics (and the checkpoint under best_heldout)")
+    checkpoint: Literal["final", "best_heldout"] = Field(
+        description="the checkpoint kept: the last epoch's, or the one with the lowest held-out CE")
     eval_every: int = Field(ge=1, le=100000, description="epochs between held-out evaluations")
     relabel_batch: int = Field(ge=1, le=1_000_000, description="windows per relabelling forward pass")
     threads: int = Field(ge=0, le=256, description="torch CPU threads (0 = all); 1 is faster on a shared CPU")

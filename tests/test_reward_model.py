@@ -96,6 +96,24 @@ def test_batched_seeds_equal_single_seed_training(kind):
     assert np.array_equal(batched.val_idx[1], alone.val_idx[0])
 
 
+@pytest.mark.parametrize("checkpoint", ["final", "best_heldout"])
+def test_the_kept_checkpoint_is_the_final_or_the_lowest_held_out_epoch(checkpoint):
+    """``pt.checkpoint``: the ensemble holds the last epoch's parameters, or each seed's epoch of
+    lowest held-out CE; re-scoring the held-out pairs with it gives back the loss recorded then."""
+    data = synthetic(40, 60)
+    pt, rpt, semi = configs({"batch_size": 16, "epochs": 6, "lr": 3e-2, "dropout": 0.0, "holdout_fraction": 0.2,
+                             "eval_every": 1, "checkpoint": checkpoint})
+    result = train_ensemble(data, "pt", pt, rpt, semi, seeds=[0, 1, 2], progress=False)
+    val_loss = np.array([record["val_loss"] for record in result.history])  # (epochs, seeds)
+    expected_epoch = val_loss.argmin(0) if checkpoint == "best_heldout" else np.full(3, 5)
+    assert np.array_equal(result.checkpoint_epoch, expected_epoch)
+    if checkpoint == "best_heldout":
+        assert (expected_epoch != 5).any()  # the case must tell the two rules apart
+    loss, _ = held_out(result.ensemble, _Batches(data, [0, 1, 2], "cpu"), torch.as_tensor(result.val_idx), rpt)
+    np.testing.assert_allclose(loss.numpy(), val_loss[expected_epoch, range(3)], atol=1e-4)
+    np.testing.assert_allclose(result.checkpoint_val_loss, val_loss[expected_epoch, range(3)], atol=1e-4)
+
+
 def test_relabel_uses_the_previous_window_of_the_same_episode():
     episode = np.repeat([0, 1], [12, 10])
     starts, offsets, lasts = window_starts(episode, H)

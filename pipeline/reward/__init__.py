@@ -63,10 +63,10 @@ def reward_metrics(result: TrainResult, data: PreferenceData, scores: np.ndarray
             "oracle_accuracy_all_pairs": _all_pairs_accuracy(scores[row], data.seg_return),
             "return_pearson": float(stats.pearsonr(sums[row], data.seg_return).statistic),
             "return_spearman": float(stats.spearmanr(sums[row], data.seg_return).statistic),
-            "best_epoch": int(result.best_epoch[row]),
-            "best_heldout_loss": float(result.best_val_loss[row]),
+            "checkpoint_epoch": int(result.checkpoint_epoch[row]),
+            "checkpoint_heldout_loss": float(result.checkpoint_val_loss[row]),
         })
-    keys = [k for k in per_seed[0] if k not in ("seed", "best_epoch")]
+    keys = [k for k in per_seed[0] if k not in ("seed", "checkpoint_epoch")]
     summary = {k: float(np.mean([p[k] for p in per_seed])) for k in keys}
     summary.update({f"{k}_std": float(np.std([p[k] for p in per_seed])) for k in ("heldout_accuracy", "oracle_accuracy_all_pairs", "return_pearson")})
     decided = (data.oracle != 0.5) & (data.label != 0.5)

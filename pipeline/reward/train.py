@@ -106,8 +106,8 @@ class TrainResult:
     seeds: list[int]
     train_idx: np.ndarray
     val_idx: np.ndarray
-    best_epoch: np.ndarray
-    best_val_loss: np.ndarray
+    checkpoint_epoch: np.ndarray  # per seed: the epoch whose parameters the ensemble holds
+    checkpoint_val_loss: np.ndarray  # per seed: its held-out CE
     history: list[dict] = field(default_factory=list)
 
 
@@ -215,7 +215,8 @@ def held_out(ens: SeedEnsemble, batches: _Batches, val_idx: torch.Tensor, rpt: R
 
 def train_ensemble(data: PreferenceData, kind: str, pt: PTConfig, rpt: RPTConfig, semi: SemiConfig,
                    seeds: list[int], device: str = "cpu", progress: bool = True) -> TrainResult:
-    """Train one model per seed, batched; return the ensemble holding each seed's best checkpoint."""
+    """Train one model per seed, batched; return the ensemble holding each seed's checkpoint
+    (``pt.checkpoint``: the final epoch's, or the lowest held-out CE's)."""
     registry.get(kind)  # an unknown kind fails here, before any work
     groups = {"pt": pt, "rpt": rpt, "pt_semi": semi}
     arch = architecture(kind, pt, rpt, data.seg_obs.shape[-1], data.seg_act.shape[-1], data.seg_obs.shape[1])
@@ -258,8 +259,12 @@ def train_ensemble(data: PreferenceData, kind: str, pt: PTConfig, rpt: RPTConfig
         record.update(epoch=epoch, val_loss=val_loss.cpu().numpy().round(5).tolist(), val_acc=val_acc.cpu().numpy().round(4).tolist())
         history.append(record)
         bar.set_postfix(loss=f"{np.mean(record['loss']):.3f}", val=f"{val_loss.mean():.3f}", acc=f"{val_acc.mean():.2f}")
-    with torch.no_grad():
-        for name, value in ens.params.items():
-            value.copy_(best[name])
+    if pt.checkpoint == "best_heldout":
+        with torch.no_grad():
+            for name, value in ens.params.items():
+                value.copy_(best[name])
+        chosen_epoch, chosen_loss = best_epoch, best_loss
+    else:
+        chosen_epoch, chosen_loss = np.full(len(seeds), pt.epochs - 1, dtype=np.int64), val_loss
     ens.train(False)
-    return TrainResult(ens, list(seeds), train_np, val_np, best_epoch, best_loss.cpu().numpy(), history)
+    return TrainResult(ens, list(seeds), train_np, val_np, chosen_epoch, chosen_loss.cpu().numpy(), history)
