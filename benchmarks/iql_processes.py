@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import queue
 import statistics
 from pathlib import Path
 
@@ -30,12 +31,10 @@ def _worker(seeds: int, threads: int, steps: int, rounds: int, params: str, barr
     """Build one compiled model of ``seeds`` seeds on ``threads`` threads; time ``steps`` steps per round."""
     import torch
 
-    from iql_throughput import Variant  # benchmarks/ is sys.path[0], in spawned children too
-    from pipeline.config import load_config
+    from iql_throughput import Variant, benchmark_config  # benchmarks/ is sys.path[0], in spawned children too
 
     torch.set_num_threads(threads)
-    cfg = load_config(params).iql.model_copy(update={"steps": 10**6})  # the actor's schedule must not reach 0
-    variant = Variant(cfg, seeds, compiled=True, device="cpu")
+    variant = Variant(benchmark_config(params), seeds, compiled=True, device="cpu")
     times = []
     for _ in range(rounds):
         barrier.wait()
@@ -51,11 +50,17 @@ def run_layout(seeds_per_process: list[int], threads: int, steps: int, rounds: i
              for s in seeds_per_process]
     for p in procs:
         p.start()
-    times = [results.get() for _ in procs]
+    times = []
+    while len(times) < len(procs):  # a process that dies never answers: fail instead of waiting for it
+        try:
+            times.append(results.get(timeout=5))
+        except queue.Empty:
+            if any(p.exitcode for p in procs):
+                for p in procs:
+                    p.kill()
+                raise RuntimeError(f"a benchmark process failed (exit codes {[p.exitcode for p in procs]})") from None
     for p in procs:
         p.join()
-        if p.exitcode:
-            raise RuntimeError(f"a benchmark process failed (exit code {p.exitcode})")
     slowest = [max(t[r] for t in times) for r in range(rounds)]
     rate = statistics.median(sum(seeds_per_process) * steps / s for s in slowest)
     return {"seeds_per_process": seeds_per_process, "threads_per_process": threads, "seed_steps_per_s": rate}

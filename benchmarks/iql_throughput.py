@@ -38,6 +38,11 @@ OBS_DIM, ACTION_DIM, DATASET_SIZE = 39, 4, 12_500  # Meta-World's shapes, the qu
 GEMM_NAMES = ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm")
 
 
+def benchmark_config(params: Path | str) -> IQLConfig:
+    """The params' IQL section, with steps so many that the actor's rate schedule never reaches 0."""
+    return load_config(params).iql.model_copy(update={"steps": 10**6})
+
+
 def _sync(device: str) -> None:
     if device == "cuda":
         torch.cuda.synchronize()
@@ -160,7 +165,7 @@ def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, pro
     device = resolve_device(device)
     if threads:
         torch.set_num_threads(threads)
-    cfg = load_config(params).iql.model_copy(update={"steps": 10**6})  # the actor's rate schedule must not reach 0
+    cfg = benchmark_config(params)
     flops = flops_per_seed_step(cfg)
     gemm_shape = (cfg.batch_size, cfg.hidden[0], cfg.hidden[0])
     variants = {f"{kind}_{n}_seed{'s' if n > 1 else ''}": Variant(cfg, n, kind == "compiled", device)
