@@ -169,6 +169,12 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   batch_size: 256
   eval_interval: 2000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
+  reward_models: ensemble_mean  # per_seed: IQL seed s on reward model s (PT); ensemble_mean: every IQL seed on the
+                        # mean of the run's 5 normalised models, renormalised (PEBBLE's ensemble reward). Measured on
+                        # the quick pair (5 seeds x 10 curve episodes, step 8000): PT 96% (per_seed 72%), RPT+CPA-rank
+                        # 70% (58%): one poor model no longer sinks its seed. README: Results
+  reward_cap_quantile: null  # clip each row's step rewards at this quantile before that scaling (null: off); 0.5
+                        # lifted ground truth to 98% but cut PT to 52% (per_seed, curve): off
   threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time, and 2 threads ran the compiled
                         # 5-seed step 1.8x faster than 1 on the first machine (313 vs 173 seed-steps/s), 1.45x on a later
                         # 2-core VM (114 vs 79, benchmarks/iql_processes.py); use 1 when other jobs share the cores

@@ -323,6 +323,10 @@ class IQLConfig(Section):
     batch_size: int = Field(ge=1, le=65536, description="transitions per seed per step")
     eval_interval: int = Field(ge=1, le=100_000_000, description="steps between learning-curve evaluations")
     normalise_ground_truth: bool = Field(description="scale true rewards by episode_length / (max return - min return), as IQL")
+    reward_models: Literal["per_seed", "ensemble_mean"] = Field(description="per_seed: IQL seed s trains on reward model "
+                                                                 "s; ensemble_mean: every seed on the mean of the run's models")
+    reward_cap_quantile: float | None = Field(gt=0.0, le=1.0, description="clip each seed's per-step rewards (relabelled or "
+                                              "true) at this quantile of its steps before the return-range scaling; null = no cap")
     threads: int = Field(ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
     compile: bool = Field(description="torch.compile the update step (inductor; CUDA graphs on CUDA); false = eager, no compile time")
     robomimic: IQLSuiteOverride = Field(description="applied for Robomimic targets (paper: 0.5, 0.1)")
@@ -363,8 +367,9 @@ class IPLConfig(Section):
     def iql_view(self) -> IQLConfig:
         """The IQL settings of the same networks: what the checkpoint records, so `load_policy` rebuilds it."""
         shared = {k: getattr(self, k) for k in IQLConfig.model_fields if k in type(self).model_fields}
-        # IPL trains on no ground-truth reward and has no per-suite overrides: record both as off
-        return IQLConfig(**shared, normalise_ground_truth=False, compile=False,  # IPL's own step is eager
+        # IPL trains on neither the ground truth nor reward models and has no per-suite overrides: record all as off
+        return IQLConfig(**shared, normalise_ground_truth=False, reward_models="per_seed",
+                         reward_cap_quantile=None, compile=False,  # IPL's own step is eager
                          robomimic=IQLSuiteOverride(temperature=None, dropout=None))
 
 

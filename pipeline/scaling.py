@@ -1,5 +1,6 @@
 """The one reward-scaling rule of the offline RL data, shared by the reward stage's relabelling
-(pipeline/reward/relabel.py) and ground-truth rewards (pipeline/rl/iql.py); numpy only."""
+(pipeline/reward/relabel.py) and ground-truth rewards (pipeline/rl/iql.py), and the policy stage's
+optional per-step cap (``iql.reward_cap_quantile``); numpy only."""
 
 from __future__ import annotations
 
@@ -17,3 +18,20 @@ def return_range_scale(rewards: np.ndarray, episode_id: np.ndarray) -> float:
         raise ValueError(f"all {len(returns)} episodes have the same return ({returns[0]:.6g}): the rewards cannot "
                          "be normalised by their return range")
     return float(counts.max() / spread)
+
+
+def normalise(rewards: np.ndarray, episode_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """PT's IQL scaling per seed: rewards (S, N) -> (normalised (S, N), scale (S,))."""
+    scale = np.array([return_range_scale(row, episode_id) for row in rewards], dtype=np.float64)
+    return (rewards * scale[:, None]).astype(np.float32), scale.astype(np.float32)
+
+
+def cap_at_quantile(rewards: np.ndarray, quantile: float) -> np.ndarray:
+    """Each row of ``rewards`` (S, N) clipped from above at its own ``quantile`` of steps. A monotone,
+    label-free transform: steps keep their order, but the few success-like steps with outsized
+    rewards no longer dominate the returns (measured: IQL did better at the quick budget)."""
+    if not 0.0 < quantile <= 1.0:
+        raise ValueError(f"iql.reward_cap_quantile must lie in (0, 1], got {quantile}")
+    rewards = np.asarray(rewards, dtype=np.float32)
+    caps = np.quantile(rewards, quantile, axis=-1, keepdims=True).astype(np.float32)
+    return np.minimum(rewards, caps)

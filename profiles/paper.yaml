@@ -35,6 +35,7 @@ labels:
 
 iql:
   steps: 1000000        # gradient steps, as PT's train_offline.py
+  reward_models: per_seed  # PT's train_offline.py: each run's IQL on its own reward model
   eval_interval: 5000   # as PT's train_offline.py
 
 ipl:                    # the IPL repo's configs/metaworld/ipl_iql.yaml

@@ -142,8 +142,57 @@ def test_rewards_store_rows_follow_seeds(tiny_data, tmp_path):
     arrays = {"raw": raw, "normalised": raw * 3, "scale": np.array([3.0, 3.0], np.float32), "seeds": np.array([4, 7])}
     attrs = {"model": "pt", "target_task": TASK, "labels": "scripted", "segment_length": 10}
     path = write_store(tmp_path / "rewards.zarr", "rewards", arrays, attrs)
-    rewards, meta = resolve_rewards(str(path), tiny_data, [7, 4], iql())
+    rewards, meta = resolve_rewards(str(path), tiny_data, [7, 4], iql(reward_models="per_seed"))
     np.testing.assert_array_equal(rewards[:, 0], [6.0, 3.0])
     assert meta["reward_model"] == "pt" and meta["reward_scale"] == [3.0, 3.0]
     with pytest.raises(ArtifactError, match=r"seeds \[5\]"):
-        resolve_rewards(str(path), tiny_data, [4, 5], iql())
+        resolve_rewards(str(path), tiny_data, [4, 5], iql(reward_models="per_seed"))
+
+
+def test_ensemble_mean_gives_every_seed_the_renormalised_mean_of_all_models(tiny_data, tmp_path):
+    """Two models whose normalised rewards are the ground truth t and 3 t + 1: every IQL
+    seed, including one with no model of its own, gets their mean, rescaled to a return range of L."""
+    from pipeline.artifacts import write_store
+
+    episode = tiny_data["episode_id"]
+    truth = resolve_rewards("ground-truth", tiny_data, [0], iql())[0][0]
+    rows = np.stack([truth, 3 * truth + 1]).astype(np.float32)  # the mean, 2 * truth + 0.5, has truth's order
+    arrays = {"raw": np.zeros_like(rows), "normalised": rows, "scale": np.ones(2, np.float32), "seeds": np.array([0, 1])}
+    path = write_store(tmp_path / "rewards.zarr", "rewards", arrays,
+                       {"model": "pt", "target_task": TASK, "labels": "scripted", "segment_length": 10})
+    rewards, meta = resolve_rewards(str(path), tiny_data, [0, 1, 9], iql(reward_models="ensemble_mean"))
+    assert rewards.shape == (3, len(episode)) and (rewards == rewards[0]).all()
+    np.testing.assert_allclose(rewards[0], truth + 0.25, rtol=1e-5)  # (2 t + 0.5) / 2: the range is t's again
+    assert meta["reward_models"] == "ensemble_mean" and meta["ensemble_seeds"] == [0, 1]
+    assert np.isclose(meta["reward_scale"][2], 0.5, rtol=1e-5)
+
+
+def test_reward_cap_clips_each_row_at_its_own_quantile():
+    from pipeline.scaling import cap_at_quantile
+
+    rows = np.array([[0, 1, 2, 3, 10], [5, 4, 3, 2, 1]], np.float32)
+    np.testing.assert_array_equal(cap_at_quantile(rows, 0.5), [[0, 1, 2, 2, 2], [3, 3, 3, 2, 1]])
+    np.testing.assert_array_equal(cap_at_quantile(rows, 1.0), rows)  # the 100th percentile is the max: no change
+    with pytest.raises(ValueError, match="reward_cap_quantile"):
+        cap_at_quantile(rows, 0.0)
+
+
+def test_capped_rewards_come_from_raw_and_share_the_return_range_rule(tiny_data, tmp_path):
+    """With iql.reward_cap_quantile set, a stored run's raw rewards and the ground truth get the same
+    cap-then-scale transform: a reward model that equals the ground truth gives equal rewards."""
+    from pipeline.artifacts import write_store
+
+    n, episode = len(tiny_data["actions"]), tiny_data["episode_id"]
+    truth = tiny_data["rewards"].astype(np.float32)
+    raw = np.stack([truth, 2 * truth])  # seed 1's model is the truth at twice the scale
+    arrays = {"raw": raw, "normalised": np.zeros_like(raw), "scale": np.ones(2, np.float32), "seeds": np.array([0, 1])}
+    path = write_store(tmp_path / "rewards.zarr", "rewards", arrays,
+                       {"model": "pt", "target_task": TASK, "labels": "scripted", "segment_length": 10})
+    cfg = iql(reward_cap_quantile=0.5, reward_models="per_seed")
+    stored, meta = resolve_rewards(str(path), tiny_data, [0, 1], cfg)
+    gt, gt_meta = resolve_rewards("ground-truth", tiny_data, [0, 1], cfg)
+    np.testing.assert_allclose(stored, gt, rtol=1e-5)  # the store's zero `normalised` rows were not read
+    assert meta["reward_cap_quantile"] == gt_meta["reward_cap_quantile"] == 0.5
+    assert np.isclose(meta["reward_scale"][0], 2 * meta["reward_scale"][1], rtol=1e-5)
+    assert np.isclose(gt[0], gt[0].max()).mean() >= 0.5 - 1 / n  # the upper half of the steps sit at the cap
+    assert n == gt.shape[1] and not np.allclose(gt, resolve_rewards("ground-truth", tiny_data, [0, 1], iql())[0])

@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from pipeline.labels.teacher import pair_labels
-from pipeline.reward.relabel import normalise, predict_rewards, window_starts
+from pipeline.reward.relabel import predict_rewards, window_starts
 from pipeline.reward.train import PreferenceData, _Batches, architecture, held_out, segment_score, train_ensemble
 from pipeline.reward.transformer import Architecture, SeedEnsemble, build_model, load_checkpoint, save_checkpoint
+from pipeline.scaling import normalise
 from tests.conftest import tiny_config
 
 H = 8

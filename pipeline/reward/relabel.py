@@ -19,7 +19,6 @@ import torch
 from tqdm import tqdm
 
 from pipeline.reward.transformer import SeedEnsemble
-from pipeline.scaling import return_range_scale
 
 
 def window_starts(episode_id: np.ndarray, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -78,9 +77,3 @@ def _window_rewards(ens: SeedEnsemble, obs: torch.Tensor, act: torch.Tensor, sta
         index = torch.minimum(index, window_last[begin : begin + batch, None])
         out.append(ens(obs[index], act[index], shared_inputs=True, last_only=last_only)["reward"].cpu().numpy())
     return np.concatenate(out, axis=1).astype(np.float32)
-
-
-def normalise(rewards: np.ndarray, episode_id: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """PT's IQL scaling per seed: rewards (S, N) -> (normalised (S, N), scale (S,))."""
-    scale = np.array([return_range_scale(row, episode_id) for row in rewards], dtype=np.float64)
-    return (rewards * scale[:, None]).astype(np.float32), scale.astype(np.float32)

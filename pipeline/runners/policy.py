@@ -13,6 +13,7 @@ from pipeline import not_applicable
 from pipeline.artifacts import ArtifactError, read_store
 from pipeline.config import Config, IQLConfig, resolve_device, to_params
 from pipeline.runners.policy_folder import save_run, train_with_curve, write_not_applicable
+from pipeline.scaling import cap_at_quantile, normalise
 
 REWARD_SOURCES = ("ground-truth", "constant")  # --rewards values that name no store
 
@@ -61,29 +62,49 @@ def default_seeds(rewards: str, base_seed: int) -> list[int]:
 def resolve_rewards(spec: str, arrays: dict[str, np.ndarray], seeds: Sequence[int], cfg: IQLConfig) -> tuple[np.ndarray, dict]:
     """Per-seed rewards ``(S, N)`` from ``ground-truth``, ``constant`` (the label-free control:
     zero everywhere, so IQL reduces to behaviour cloning of the whole dataset) or a rewards store
-    written by the reward stage (already normalised there, rows matched to ``seeds``)."""
+    written by the reward stage (see :func:`stored_rewards`). With ``cfg.reward_cap_quantile`` set,
+    ground-truth and stored rewards are capped per row and then normalised by the same return-range
+    rule, so every reward source gets the one transform."""
     from pipeline.rl.iql import ground_truth_rewards
 
     n, s = len(arrays["actions"]), len(seeds)
     if spec == "ground-truth":
-        row = ground_truth_rewards(arrays["rewards"], arrays["episode_id"], cfg.normalise_ground_truth)
-        return np.tile(row, (s, 1)), {"rewards": "ground-truth", "normalised": cfg.normalise_ground_truth}
+        raw = arrays["rewards"]
+        if cfg.reward_cap_quantile is not None:
+            raw = cap_at_quantile(raw, cfg.reward_cap_quantile)
+        row = ground_truth_rewards(raw, arrays["episode_id"], cfg.normalise_ground_truth)
+        return np.tile(row, (s, 1)), {"rewards": "ground-truth", "normalised": cfg.normalise_ground_truth,
+                                      "reward_cap_quantile": cfg.reward_cap_quantile}
     if spec == "constant":
         return np.zeros((s, n), dtype=np.float32), {"rewards": "constant", "value": 0.0}
-    return _stored_rewards(spec, n, seeds)
+    return stored_rewards(spec, arrays["episode_id"], seeds, cfg)
 
 
-def _stored_rewards(path: str, n: int, seeds: Sequence[int]) -> tuple[np.ndarray, dict]:
-    """The reward stage's ``normalised`` rewards ``(S, N)``, rows picked by its ``seeds`` array."""
+def stored_rewards(path: str, episode_id: np.ndarray, seeds: Sequence[int], cfg: IQLConfig) -> tuple[np.ndarray, dict]:
+    """A reward stage's rewards for IQL seeds ``seeds``. ``per_seed``: IQL seed s trains on reward
+    model s (the store's ``normalised`` row of that seed). ``ensemble_mean``: every IQL seed trains
+    on the mean of all the store's normalised rows, renormalised (an ensemble's reward, as PEBBLE)."""
     store = read_store(path, "rewards")
-    rewards = store["normalised"]
-    if rewards.shape[1] != n:
-        raise ArtifactError(f"{path}: rewards cover {rewards.shape[1]} transitions, the target store has {n}")
+    n = len(episode_id)
+    if store["normalised"].shape[1] != n:
+        raise ArtifactError(f"{path}: rewards cover {store['normalised'].shape[1]} transitions, the target store has {n}")
     stored_seeds = [int(x) for x in store["seeds"]]
-    missing = [x for x in seeds if x not in stored_seeds]
-    if missing:
-        raise ArtifactError(f"{path}: no reward model for seeds {missing} (store has seeds {stored_seeds})")
-    rows = [stored_seeds.index(x) for x in seeds]
     meta = {"rewards": str(path), "reward_model": store.attrs.get("model"), "labels": store.attrs.get("labels"),
-            "reward_scale": [float(store["scale"][r]) for r in rows]}
-    return rewards[rows].astype(np.float32), meta
+            "reward_models": cfg.reward_models, "reward_cap_quantile": cfg.reward_cap_quantile}
+    cap = cfg.reward_cap_quantile
+    if cfg.reward_models == "ensemble_mean":
+        rewards = np.asarray(store["normalised"], dtype=np.float32).mean(axis=0, keepdims=True)
+        meta["ensemble_seeds"] = stored_seeds
+    else:
+        missing = [x for x in seeds if x not in stored_seeds]
+        if missing:
+            raise ArtifactError(f"{path}: no reward model for seeds {missing} (store has seeds {stored_seeds})")
+        rows = [stored_seeds.index(x) for x in seeds]
+        rewards = np.asarray(store["raw" if cap is not None else "normalised"][rows], dtype=np.float32)
+        meta["reward_scale"] = [float(store["scale"][r]) for r in rows]
+    if cap is not None:
+        rewards = cap_at_quantile(rewards, cap)
+    if cap is not None or cfg.reward_models == "ensemble_mean":  # a new reward: scale it by the one rule
+        rewards, scale = normalise(rewards, episode_id)
+        meta["reward_scale"] = [float(x) for x in np.resize(scale, len(seeds))]
+    return np.ascontiguousarray(np.broadcast_to(rewards, (len(seeds), n))), meta

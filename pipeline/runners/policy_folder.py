@@ -24,7 +24,9 @@ def checkpoint(model: BatchedIQL, meta: dict) -> dict:
 
 
 def load_policy(ckpt: dict, device: str = "cpu") -> BatchedIQL:
-    cfg = IQLConfig.model_validate({**_tuples(ckpt["cfg"]), "compile": False})  # inference is eager (and older checkpoints lack the key)
+    # inference is eager; the reward keys only shaped training (older checkpoints lack them)
+    older = {"reward_models": "per_seed", "reward_cap_quantile": None}
+    cfg = IQLConfig.model_validate({**older, **_tuples(ckpt["cfg"]), "compile": False})
     model = BatchedIQL(cfg, ckpt["seeds"], ckpt["meta"]["obs_dim"], ckpt["meta"]["action_dim"], device)
     model.load_state_dict(ckpt["state"])
     return model.eval()

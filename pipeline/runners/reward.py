@@ -57,9 +57,10 @@ def train_and_relabel(labels: Store, target: Store, cfg: Config, kind: str, seed
     import torch
 
     from pipeline.reward import reward_metrics, segment_predictions
-    from pipeline.reward.relabel import normalise, predict_rewards
+    from pipeline.reward.relabel import predict_rewards
     from pipeline.reward.train import preference_data, train_ensemble
     from pipeline.reward.transformer import save_checkpoint
+    from pipeline.scaling import normalise
 
     pt, rpt, semi = cfg.pt, cfg.rpt, cfg.pt_semi
     if pt.threads:
