@@ -29,7 +29,8 @@ def normalise(rewards: np.ndarray, episode_id: np.ndarray) -> tuple[np.ndarray, 
 def cap_at_quantile(rewards: np.ndarray, quantile: float) -> np.ndarray:
     """Each row of ``rewards`` (S, N) clipped from above at its own ``quantile`` of steps. A monotone,
     label-free transform: steps keep their order, but the few success-like steps with outsized
-    rewards no longer dominate the returns (measured: IQL did better at the quick budget)."""
+    rewards no longer dominate the returns. Measured on the quick pair at the median: it lifted the
+    ground truth's IQL success from 66% to 98% but cut PT's learned rewards from 72% to 52%."""
     if not 0.0 < quantile <= 1.0:
         raise ValueError(f"iql.reward_cap_quantile must lie in (0, 1], got {quantile}")
     rewards = np.asarray(rewards, dtype=np.float32)
