@@ -479,6 +479,61 @@ stages:
           x: step
           y: success_mean
 
+  ground-truth:         # ground-truth@<target>: IQL on the task's own reward, the table's reference (a perfect reward model)
+    matrix:
+      target: ${targets}
+    cmd: >-
+      pearl policy --target data/target/${item.target}.zarr --rewards ground-truth --num-seeds ${control.seeds}
+      --out data/policies/ground-truth-${item.target} --curves reports/curves/ground-truth-${item.target}.tsv
+      && pearl evaluate --policy data/policies/ground-truth-${item.target} --out reports/eval/ground-truth-${item.target}.json
+      --video reports/videos/ground-truth-${item.target}.gif
+    deps:
+      - data/target/${item.target}.zarr
+      - stages/__init__.py
+      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
+      - stages/common.py
+      - pipeline/__init__.py
+      - pipeline/atomic.py
+      - pipeline/artifacts.py
+      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
+      - pipeline/schema.py
+      - pipeline/labels/__init__.py
+      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
+      - pipeline/envs
+      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
+      - stages/policy.py
+      - stages/evaluate.py
+      - pipeline/rl/updates.py
+      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
+      - pipeline/runners/evaluate.py
+      - pipeline/runners/policy.py
+      - pipeline/runners/policy_folder.py
+      - pipeline/not_applicable.py
+      - pipeline/evaluate.py
+      - pipeline/env_workers.py  # evaluation's environment worker processes
+      - pipeline/rl/__init__.py
+      - pipeline/rl/iql.py
+      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
+      - pipeline/rl/nets.py
+      - pipeline/video.py
+    params:
+      - seed
+      - device
+      - control           # control.seeds: the reference trains as many seeds as the control
+      - iql
+      - eval
+      - video
+    outs:
+      - data/policies/ground-truth-${item.target}
+    metrics:
+      - reports/eval/ground-truth-${item.target}.json:
+          cache: false
+    plots:
+      - reports/curves/ground-truth-${item.target}.tsv:
+          cache: false
+          x: step
+          y: success_mean
+
   ipl:                  # ipl@<source>-<target>-column<i>: IPL straight from the label set (no reward model), then its evaluation
     matrix:             # every column on every pair of sources x targets (cross-suite members write "n/a" records)
       source: ${sources}

@@ -36,8 +36,12 @@ METHOD_COLUMNS = {
 }
 REWARD_NAMES = {"pt": "PT", "rpt": "RPT", "pt_semi": "PT+Semi", "none": "IPL"}
 CONTROL_COLUMN = "Control (no labels)"
+GROUND_TRUTH_COLUMN = "Ground truth (reference)"
+# the per-target runs beside the cells, by column: the label-free control (IQL on a constant reward,
+# the floor) and IQL on the task's own reward (the reference: what a perfect reward model gives)
+REFERENCE_KINDS = {CONTROL_COLUMN: "control", GROUND_TRUTH_COLUMN: "reference"}
 COLUMN_ORDER = ["PT", "PT+Semi", "IPL", "PT+Sim", "PT+RandPrior", "PT+CPA", "RPT+CPA", "IPL+CPA", "PT+CPA-rank",
-                "RPT+CPA-rank", CONTROL_COLUMN]
+                "RPT+CPA-rank", GROUND_TRUTH_COLUMN, CONTROL_COLUMN]
 
 
 @dataclass(frozen=True)
@@ -46,7 +50,7 @@ class RunResult:
     column: str
     success: list[float]  # per seed, in [0, 1]
     run: str = ""
-    kind: str = ""  # oracle | transfer | baseline (the label method's, pipeline/labels/registry.py) | control
+    kind: str = ""  # oracle | transfer | baseline (the label method's, pipeline/labels/registry.py) | reference | control
     episodes: int | None = None  # evaluation episodes behind each seed's rate
     reward_oracle_accuracy: float | None = None  # the reward model's, on all pairs (no reward model: None)
     label_accuracy: float | None = None  # the label set's, against the scripted oracle
@@ -167,7 +171,7 @@ def _percent_interval(ci: tuple[float, float]) -> str:
 
 def rank_correlations(cell_stats: dict[tuple[str, str], CellStats]) -> dict[str, stats.RankCorrelation]:
     """Per pair: Spearman's rho between reward-model oracle accuracy and mean success over the
-    pair's cells; the control (no reward model) and IPL cells (no reward model either) are left out."""
+    pair's cells; the control, the ground-truth reference and IPL cells (no reward model) are left out."""
     by_pair: dict[str, list[CellStats]] = {}
     for cell in _ordered(cell_stats):
         if cell.result.kind != "control" and cell.result.reward_oracle_accuracy is not None:
@@ -213,7 +217,7 @@ def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlation
                   f"{stats.FEW_SEEDS} seeds cannot reach past the seeds' own range (plus episode noise) and covers "
                   "less than 95%: read these intervals and marks as indications only."]
     lines += ["", "Does success follow label quality? Spearman's rank correlation, across the cells of a pair "
-              "that train a reward model (the control and IPL cells have none), between the reward model's "
+              "that train a reward model (the control, the ground-truth reference and IPL cells have none), between the reward model's "
               "oracle accuracy on all segment pairs and mean success; p from an exact permutation test "
               "(all orderings, up to 7 cells), two-sided:", ""]
     lines += [_correlation_line(pair, corr) for pair, corr in correlations.items()] or ["- no pair has a cell with a reward model."]
@@ -244,7 +248,9 @@ def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlatio
                          "ci95_high": c["ci95"][1], "prob_improvement_over_control": c["prob_improvement_over_control"]}
               for c in cells}
     return {"profile": cfg.profile,
-            "about": "success as a fraction; ci95: 95% bootstrap interval of success_mean over seeds (pipeline/stats.py)",
+            "about": "success as a fraction; ci95: 95% bootstrap interval of success_mean over seeds (pipeline/stats.py); "
+                     "kind: oracle | transfer | baseline (the cell's label method), reference (IQL on the task's own "
+                     "reward) or control (IQL on a constant reward)",
             "cells": cells, "spearman_reward_accuracy_vs_success": spearman, "by_run": by_run}
 
 
@@ -253,13 +259,27 @@ def control_run_name(target: str) -> str:
     return f"control-{target}"
 
 
+def ground_truth_run_name(target: str) -> str:
+    """The ground-truth reference (IQL on the task's own reward) of a target task."""
+    return f"ground-truth-{target}"
+
+
+REFERENCE_RUNS = {CONTROL_COLUMN: control_run_name, GROUND_TRUTH_COLUMN: ground_truth_run_name}
+
+
+def reference_run_names(cfg) -> list[str]:
+    """The control and ground-truth runs of every target, as the stages name them."""
+    return [name(t) for t in sorted(set(cfg.targets)) for name in REFERENCE_RUNS.values()]
+
+
 def table_entries(cfg) -> list[tuple[str, str, str]]:
-    """(run name, "<source>-><target>", column) of every cell, and of the control on each cell's pair."""
+    """(run name, "<source>-><target>", column) of every cell, and of the ground-truth reference and
+    the control on each cell's pair (one run per target, shown on each of its pairs)."""
     cells = cfg.cells()
     named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in cells.items()]
     for target in sorted({run.target for run in cells.values()}):
         for source in sorted({r.source for r in cells.values() if r.target == target}):
-            named.append((control_run_name(target), f"{source}->{target}", CONTROL_COLUMN))
+            named += [(run_name(target), f"{source}->{target}", column) for column, run_name in REFERENCE_RUNS.items()]
     return named
 
 
@@ -274,7 +294,8 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
             missing.append(f"reports/eval/{name}.json")
         elif metrics.get("applicable", True):
             results.append(RunResult(pair=pair, column=column, success=[float(s) for s in metrics["success"]], run=name,
-                                     episodes=metrics.get("episodes_per_seed"), **cell_quality(name, all_runs.get(name), reports)))
+                                     episodes=metrics.get("episodes_per_seed"),
+                                     **cell_quality(name, all_runs.get(name), reports, REFERENCE_KINDS.get(column))))
     accuracy = {}
     for run in all_runs.values():
         if run.labels == "cpa":
@@ -284,10 +305,11 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
     return results, accuracy, missing
 
 
-def cell_quality(name: str, run, reports: Path) -> dict[str, Any]:
-    """Kind, reward-model oracle accuracy and label accuracy of the cell ``name`` (``run`` None: the control)."""
+def cell_quality(name: str, run, reports: Path, reference_kind: str | None = None) -> dict[str, Any]:
+    """Kind, reward-model oracle accuracy and label accuracy of the cell ``name`` (``run`` None: a
+    reference run of ``reference_kind``, which has no labels and no reward model)."""
     if run is None:
-        return {"kind": "control"}
+        return {"kind": reference_kind or "control"}
     reward = read_json(reports / "rewards" / f"{name}.json") or {}
     labels = read_json(reports / "labels" / f"{run.source}-{run.target}-{run.labels}.json") or {}
     return {"kind": registry.get(run.labels).kind,
@@ -331,7 +353,7 @@ def plot_curves(cfg, reports: Path, out: Path) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(cfg.cells()) + [control_run_name(t) for t in sorted(set(cfg.targets))]
+    names = list(cfg.cells()) + reference_run_names(cfg)
     curves = {n: read_json(reports / "curves" / f"{n}.json") for n in names}
     curves = {n: c for n, c in curves.items() if c}
     if not curves:

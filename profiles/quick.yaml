@@ -262,7 +262,7 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
   unlabeled_batch: 256
 
 control:                # control@<target>: IQL on a constant reward, the no-preference baseline
-  seeds: 5
+  seeds: 5              # also the seeds of ground-truth@<target>, IQL on the task's own reward (the table's reference)
 
 task_similarity:        # task similarity of every source x target pair (paper App. F.1, `pearl task-similarity`)
   max_transitions: 5000  # (s, a, s') transitions subsampled per task

@@ -55,6 +55,7 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
         assert json.loads((repo / f"reports/rewards/{name}.json").read_text())
     for target in cfg.targets:
         assert (repo / f"reports/eval/control-{target}.json").is_file()
+        assert len(json.loads((repo / f"reports/eval/ground-truth-{target}.json").read_text())["success"]) == 2
     for method in cfg.labels.methods:
         label_metrics = json.loads((repo / f"reports/labels/faucet-close-window-open-{method}.json").read_text())
         assert label_metrics["num_labels"] == 12
@@ -77,7 +78,7 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     rpt_stages = {name for name, cmd in rewards.items() if "--model rpt" in cmd}
     assert rpt_stages and rpt_stages <= stale
     assert not {s for s in stale if s in rewards and s not in rpt_stages}
-    assert not {s for s in stale if s.startswith(("labels@", "source@", "target@", "control@"))}
+    assert not {s for s in stale if s.startswith(("labels@", "source@", "target@", "control@", "ground-truth@"))}
 
 
 def check_fingerprint(repo) -> None:
@@ -177,5 +178,6 @@ def test_cells_without_an_applicable_label_set_carry_a_record_through_every_stag
     (reports / "labels").mkdir()
     (reports / "labels/faucet-close-window-open-similarity.json").write_text(json.dumps({"applicable": False, "reason": reason}))
     (reports / "eval/control-window-open.json").write_text(json.dumps({"success": [0.5, 0.5]}))
+    (reports / "eval/ground-truth-window-open.json").write_text(json.dumps({"success": [0.5, 1.0]}))
     text = build_report(parse_config(tiny_params(columns=[column])), reports, {"table1_main": {"rows": {}}})
     assert f"n/a: {reason}" in text and "Missing" not in text

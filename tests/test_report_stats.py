@@ -104,6 +104,7 @@ def test_report_writes_results_json_and_marks_cells_disjoint_from_the_control(tm
         _write(reports / f"eval/{prefix}-{run}.json", {"run": f"{prefix}-{run}", "success": rates, "episodes_per_seed": 20})
         _write(reports / f"rewards/{prefix}-{run}.json", {"oracle_accuracy_all_pairs": reward_accuracy[run]})
     _write(reports / "eval/control-window-open.json", {"success": [0.3, 0.35, 0.4, 0.3, 0.35], "episodes_per_seed": 20})
+    _write(reports / "eval/ground-truth-window-open.json", {"success": [0.7, 0.8, 0.9, 0.8, 0.7], "episodes_per_seed": 20})
     for method, accuracy in (("scripted", 1.0), ("similarity", 0.6), ("cpa", 0.58)):
         _write(reports / f"labels/{prefix}-{method}.json", {"num_labels": 100, "accuracy": accuracy, "fraction_ones": 0.5})
     _write(tmp_path / "paper.json", {"table1_main": {"rows": {}}})
@@ -116,9 +117,13 @@ def test_report_writes_results_json_and_marks_cells_disjoint_from_the_control(tm
 
     record = json.loads((reports / "results.json").read_text())
     cells = {c["column"]: c for c in record["cells"]}
-    assert record["profile"] == "quick" and set(cells) == {"PT", "PT+Sim", "PT+CPA", "RPT+CPA", "Control (no labels)"}
+    reference = "Ground truth (reference)"
+    assert record["profile"] == "quick" and set(cells) == {"PT", "PT+Sim", "PT+CPA", "RPT+CPA", reference, "Control (no labels)"}
     assert {c: cells[c]["kind"] for c in cells} == {"PT": "oracle", "PT+Sim": "baseline", "PT+CPA": "transfer",
-                                                     "RPT+CPA": "transfer", "Control (no labels)": "control"}
+                                                     "RPT+CPA": "transfer", reference: "reference", "Control (no labels)": "control"}
+    assert [c["column"] for c in record["cells"]][-2:] == [reference, "Control (no labels)"]
+    assert cells[reference]["run"] == "ground-truth-window-open" and cells[reference]["versus_control"] == "above"
+    assert cells[reference]["reward_oracle_accuracy"] is None  # no reward model: not in the Spearman line below
     pt = cells["PT"]
     assert pt["pair"] == pair and pt["seeds"] == 5 and pt["success_mean"] == pytest.approx(0.94)
     assert pt["success_iqm"] == pytest.approx((0.9 + 0.95 + 0.95) / 3) and pt["ci95"][0] <= 0.94 <= pt["ci95"][1]
@@ -132,6 +137,7 @@ def test_report_writes_results_json_and_marks_cells_disjoint_from_the_control(tm
     text = (reports / "results.md").read_text()
     table1 = next(line for line in text.splitlines() if line.startswith(f"| {pair} |"))
     assert "94.0 ± 3.7† (—)" in table1 and "50.0 ± 28.3 (—)" in table1 and "1.0 ± 2.0‡ (—)" in table1
+    assert "78.0 ± 7.5† (—)" in table1  # the reference, above the control
     assert "† (‡): the cell's 95% interval lies wholly above (below) the control's" in text
     assert "Spearman ρ = 1.00 over 4 cells, p = 0.083" in text and "Caution" not in text  # 5 seeds each
 
