@@ -173,10 +173,11 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
                         # mean of the run's 5 normalised models, renormalised (PEBBLE's ensemble reward). Measured on
                         # the quick pair (5 seeds x 10 curve episodes, step 8000): PT 96% (per_seed 72%), RPT+CPA-rank
                         # 70% (58%): one poor model no longer sinks its seed; dvc repro (5 x 50): PT 94.8%, RPT+CPA-rank
-                        # 78.8% (per_seed 68.8, 61.6). Intervals are then over IQL seeds on one ensemble: a second
-                        # ensemble (reward seeds 5-9) gave PT 53.2%, RPT+CPA-rank 63.6%. README: Results
+                        # 78.8% (per_seed 68.8, 61.6). Intervals are then over IQL seeds on one ensemble: two more
+                        # ensembles (reward seeds 5-9, 10-14) gave PT 53.2 / 99.6%, RPT+CPA-rank 63.6 / 100%. README: Results
   reward_cap_quantile: null  # clip each row's step rewards at this quantile before that scaling (null: off); 0.5
-                        # lifted ground truth to 98% but cut PT to 52% (per_seed, curve): off
+                        # lifted ground truth to 98% but cut PT to 52% (per_seed, curve), and on ensemble_mean lowered
+                        # PT and RPT+CPA-rank on both ensembles tried (5 x 50; README: Results): off
   threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time, and 2 threads ran the compiled
                         # 5-seed step 1.8x faster than 1 on the first machine (313 vs 173 seed-steps/s), 1.45x on a later
                         # 2-core VM (114 vs 79, benchmarks/iql_processes.py); use 1 when other jobs share the cores
