@@ -37,9 +37,6 @@ METHOD_COLUMNS = {
 REWARD_NAMES = {"pt": "PT", "rpt": "RPT", "pt_semi": "PT+Semi", "none": "IPL"}
 CONTROL_COLUMN = "Control (no labels)"
 GROUND_TRUTH_COLUMN = "Ground truth (reference)"
-# the per-target runs beside the cells, by column: the label-free control (IQL on a constant reward,
-# the floor) and IQL on the task's own reward (the reference: what a perfect reward model gives)
-REFERENCE_KINDS = {CONTROL_COLUMN: "control", GROUND_TRUTH_COLUMN: "reference"}
 COLUMN_ORDER = ["PT", "PT+Semi", "IPL", "PT+Sim", "PT+RandPrior", "PT+CPA", "RPT+CPA", "IPL+CPA", "PT+CPA-rank",
                 "RPT+CPA-rank", GROUND_TRUTH_COLUMN, CONTROL_COLUMN]
 
@@ -264,12 +261,14 @@ def ground_truth_run_name(target: str) -> str:
     return f"ground-truth-{target}"
 
 
-REFERENCE_RUNS = {CONTROL_COLUMN: control_run_name, GROUND_TRUTH_COLUMN: ground_truth_run_name}
+# the per-target runs beside the cells, by column -> (kind, run name): the label-free control (IQL on
+# a constant reward, the floor) and IQL on the task's own reward (the reference: a perfect reward model)
+REFERENCES = {GROUND_TRUTH_COLUMN: ("reference", ground_truth_run_name), CONTROL_COLUMN: ("control", control_run_name)}
 
 
 def reference_run_names(cfg) -> list[str]:
-    """The control and ground-truth runs of every target, as the stages name them."""
-    return [name(t) for t in sorted(set(cfg.targets)) for name in REFERENCE_RUNS.values()]
+    """The ground-truth and control runs of every target, as the stages name them."""
+    return [run_name(t) for t in sorted(set(cfg.targets)) for _, run_name in REFERENCES.values()]
 
 
 def table_entries(cfg) -> list[tuple[str, str, str]]:
@@ -279,7 +278,7 @@ def table_entries(cfg) -> list[tuple[str, str, str]]:
     named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in cells.items()]
     for target in sorted({run.target for run in cells.values()}):
         for source in sorted({r.source for r in cells.values() if r.target == target}):
-            named += [(run_name(target), f"{source}->{target}", column) for column, run_name in REFERENCE_RUNS.items()]
+            named += [(run_name(target), f"{source}->{target}", column) for column, (_, run_name) in REFERENCES.items()]
     return named
 
 
@@ -295,7 +294,7 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
         elif metrics.get("applicable", True):
             results.append(RunResult(pair=pair, column=column, success=[float(s) for s in metrics["success"]], run=name,
                                      episodes=metrics.get("episodes_per_seed"),
-                                     **cell_quality(name, all_runs.get(name), reports, REFERENCE_KINDS.get(column))))
+                                     **cell_quality(name, all_runs.get(name), reports, column)))
     accuracy = {}
     for run in all_runs.values():
         if run.labels == "cpa":
@@ -305,11 +304,11 @@ def collect_results(cfg, reports: Path) -> tuple[list[RunResult], dict[str, floa
     return results, accuracy, missing
 
 
-def cell_quality(name: str, run, reports: Path, reference_kind: str | None = None) -> dict[str, Any]:
-    """Kind, reward-model oracle accuracy and label accuracy of the cell ``name`` (``run`` None: a
-    reference run of ``reference_kind``, which has no labels and no reward model)."""
+def cell_quality(name: str, run, reports: Path, column: str) -> dict[str, Any]:
+    """Kind, reward-model oracle accuracy and label accuracy of the cell ``name`` (``run`` None: the
+    reference run of ``column``, which has no labels and no reward model)."""
     if run is None:
-        return {"kind": reference_kind or "control"}
+        return {"kind": REFERENCES[column][0]}
     reward = read_json(reports / "rewards" / f"{name}.json") or {}
     labels = read_json(reports / "labels" / f"{run.source}-{run.target}-{run.labels}.json") or {}
     return {"kind": registry.get(run.labels).kind,
