@@ -68,14 +68,20 @@ def mlp_flops(dims: list[int]) -> int:
     return 2 * sum(a * b for a, b in zip(dims[:-1], dims[1:]))
 
 
+def trained_mlp_flops(dims: list[int]) -> int:
+    """Forward + backward FLOPs per sample of an MLP trained on its parameters: every layer's weight
+    gradient and every layer's input gradient but the first's (its input is data, needing none)."""
+    return 3 * mlp_flops(dims) - 2 * dims[0] * dims[1]
+
+
 def flops_per_seed_step(cfg: IQLConfig, obs: int = OBS_DIM, act: int = ACTION_DIM) -> int:
-    """Dense-layer FLOPs of one seed's update, counted from the layer shapes: forward + backward (3x
-    the forward) of the actor, the twin critics and the value, plus the forwards without gradient:
-    the twin target critics, and the updated value on s and s'. (Backward counts the input gradient
-    of every layer, which the first layer does not need: the count is ~4% above the work done.)"""
+    """Dense-layer FLOPs of one seed's update, counted from the layer shapes: forward + backward of the
+    actor, the twin critics and the value, plus the forwards without gradient: the twin target
+    critics, and the updated value on s and s'."""
     hidden = list(cfg.hidden)
-    actor, critic, value = mlp_flops([obs, *hidden, act]), mlp_flops([obs + act, *hidden, 1]), mlp_flops([obs, *hidden, 1])
-    return cfg.batch_size * (3 * (actor + 2 * critic + value) + 2 * critic + 2 * value)
+    actor, critic, value = [obs, *hidden, act], [obs + act, *hidden, 1], [obs, *hidden, 1]
+    trained = trained_mlp_flops(actor) + 2 * trained_mlp_flops(critic) + trained_mlp_flops(value)
+    return cfg.batch_size * (trained + 2 * mlp_flops(critic) + 2 * mlp_flops(value))
 
 
 def synthetic_data(seeds: int, n: int, device: str) -> OfflineData:
