@@ -199,6 +199,7 @@ stages:
       - pipeline/runners/reward.py
       - pipeline/not_applicable.py
       - pipeline/reward
+      - pipeline/malloc.py   # glibc malloc tuning (train_and_relabel)
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
     params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
       - seed
@@ -238,6 +239,7 @@ stages:
         - pipeline/runners/reward.py
         - pipeline/not_applicable.py
         - pipeline/reward
+        - pipeline/malloc.py   # glibc malloc tuning (train_and_relabel)
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       params:           # PT runs track pt only; RPT adds rpt, PT+Semi adds pt_semi
         - seed

@@ -188,3 +188,39 @@ def test_normalise_scales_by_episode_length_over_return_range():
     from pipeline.rl.iql import ground_truth_rewards
 
     np.testing.assert_array_equal(ground_truth_rewards(raw[0], episode, normalise=True), norm[0])
+
+
+def test_keep_masks_are_scaled_keep_draws_with_the_asked_rate_in_every_16_bit_lane():
+    from pipeline.reward.transformer import keep_mask
+
+    mask = keep_mask((1000, 401), 0.9, torch.Generator().manual_seed(0))  # 400400 draws: not a multiple of 4
+    assert mask.shape == (1000, 401) and mask.dtype == torch.float32
+    values = mask.unique()
+    assert len(values) == 2 and values[0] == 0 and values[1].item() == pytest.approx(1 / 0.9)
+    lanes = (mask.reshape(-1)[: 400400 // 4 * 4].view(-1, 4) > 0).float().mean(0)  # each 64-bit draw's four lanes
+    assert torch.allclose(lanes, torch.full((4,), 0.9), atol=0.003), lanes  # 4 sd of a lane's 100100 draws
+    assert torch.equal(mask, keep_mask((1000, 401), 0.9, torch.Generator().manual_seed(0)))
+    assert not torch.equal(mask, keep_mask((1000, 401), 0.9, torch.Generator().manual_seed(1)))
+    assert keep_mask((64,), 1.0, torch.Generator().manual_seed(0)).eq(1.0).all()
+    with pytest.raises(ValueError, match="outside"):
+        keep_mask((64,), 0.0, torch.Generator())
+
+
+def test_the_causal_bias_lets_each_token_see_itself_and_earlier_tokens_only():
+    from pipeline.reward.transformer import causal_bias
+
+    bias = causal_bias(4, torch.device("cpu"))
+    assert torch.equal(torch.isfinite(bias), torch.ones(4, 4, dtype=torch.bool).tril())
+    assert bias[torch.isfinite(bias)].eq(0).all()
+
+
+def test_retaining_freed_memory_takes_on_glibc():
+    import platform
+
+    from pipeline.malloc import retain_freed_memory
+
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        pytest.skip("mallopt is glibc's")
+    assert retain_freed_memory()
+    big = torch.empty(64 * 2**20 // 4)  # 64 MB, over glibc's largest mmap threshold: from the heap now
+    del big

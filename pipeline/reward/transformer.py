@@ -68,7 +68,7 @@ class CausalBlock(nn.Module):
         self.resid_drop = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor, masks: tuple[torch.Tensor, ...] | None = None, last_only: bool = False) -> torch.Tensor:
-        """``masks``: keep masks of (attention, attention output, MLP output), see :func:`dropout_shapes`.
+        """``masks``: scaled keep masks of (attention, attention output, MLP output), see :func:`dropout_shapes`.
         ``last_only``: the output at the last token alone, (B, 1, D): relabelling reads no other, and
         the last token attends to every key, so it needs no causal mask."""
         attn_mask, attn_out_mask, mlp_out_mask = masks or (None, None, None)
@@ -82,23 +82,49 @@ class CausalBlock(nn.Module):
         else:
             q, k, v = self.qkv(h).split(dim, dim=-1)
         head_dim = dim // self.heads
-        q = q.reshape(batch, -1, self.heads, head_dim).transpose(1, 2)
+        # the 1/sqrt(d) scale on the queries, not on the (T x T) scores: one pass less over the largest tensor
+        q = (q / math.sqrt(head_dim)).reshape(batch, -1, self.heads, head_dim).transpose(1, 2)
         k, v = (t.reshape(batch, length, self.heads, head_dim).transpose(1, 2) for t in (k, v))
-        scores = q @ k.transpose(-1, -2) / math.sqrt(head_dim)
-        if not last_only:
-            causal = torch.ones(length, length, dtype=torch.bool, device=x.device).tril()
-            scores = scores.masked_fill(~causal, float("-inf"))
+        scores = q @ k.transpose(-1, -2)
+        if not last_only:  # an additive causal mask: under vmap, masked_fill copies the scores first
+            scores = scores + causal_bias(length, x.device)
         attn = _dropout(self.attn_drop, scores.softmax(dim=-1), attn_mask)
         out = (attn @ v).transpose(1, 2).reshape(batch, x.shape[1], dim)
         x = x + _dropout(self.resid_drop, self.proj(out), attn_out_mask)
         return x + _dropout(self.resid_drop, self.mlp(self.ln2(x)), mlp_out_mask)
 
 
-def _dropout(module: nn.Dropout, x: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
-    """Inverted dropout with a given boolean keep mask, else the module's own (global-RNG) draw."""
-    if keep is None or not module.training or module.p == 0:
+@functools.lru_cache(maxsize=8)
+def causal_bias(length: int, device: torch.device) -> torch.Tensor:
+    """(T, T): 0 where a query may attend (keys up to its own position), -inf above the diagonal."""
+    return torch.full((length, length), float("-inf"), device=device).triu(1)
+
+
+def _dropout(module: nn.Dropout, x: torch.Tensor, scaled_keep: torch.Tensor | None) -> torch.Tensor:
+    """Inverted dropout with a given mask (0 or 1 / keep, :func:`keep_mask`), else the module's own
+    (global-RNG) draw."""
+    if scaled_keep is None or not module.training or module.p == 0:
         return module(x)
-    return x * (keep * (1.0 / (1.0 - module.p)))  # one full-size product each way, as F.dropout
+    return x * scaled_keep  # one full-size product each way, as F.dropout
+
+
+KEEP_LEVELS = 2**16  # a keep mask compares 16-bit draws: keep probabilities are multiples of 1/65536
+
+
+def keep_mask(shape: tuple[int, ...], keep: float, generator: torch.Generator) -> torch.Tensor:
+    """Inverted-dropout mask of ``shape`` from ``generator``: ``1 / keep`` with probability ``keep``
+    (rounded to a multiple of 1/65536), else 0. Each 64-bit draw gives four 16-bit uniforms: at
+    the quick shapes the attention masks are ~36M elements per step, and a float draw per element
+    (``torch.rand``) took 3x as long."""
+    if not 0 < keep <= 1:
+        raise ValueError(f"keep probability {keep} is outside (0, 1]: pt.dropout must lie in [0, 1)")
+    count = math.prod(shape)
+    # the whole int64 range (random_() leaves the sign bit 0, which would bias every fourth 16-bit lane)
+    words = torch.randint(-2**63, 2**63 - 1, ((count + 3) // 4,), dtype=torch.int64, generator=generator, device=generator.device)
+    # int16 draws are uniform on [-32768, 32767]; `<=` keeps the bound itself in int16 range at keep = 1
+    highest_kept = round(keep * KEEP_LEVELS) - KEEP_LEVELS // 2 - 1
+    kept = words.view(torch.int16)[:count].view(shape) <= highest_kept
+    return torch.where(kept, 1.0 / keep, 0.0)
 
 
 def dropout_shapes(arch: "Architecture", batch: int, length: int) -> list[tuple[int, ...]]:
@@ -228,14 +254,14 @@ class SeedEnsemble:
 
     def _dropout_masks(self, generators: list[torch.Generator] | None, batch: int, length: int,
                        device: torch.device) -> list[torch.Tensor] | None:
-        """Per mask site, the stacked (S, ...) boolean keep masks, seed s's drawn from ``generators[s]``."""
+        """Per mask site, the stacked (S, ...) scaled keep masks, seed s's drawn from ``generators[s]``."""
         if generators is None or not self._base.training or self.arch.dropout == 0:
             return None
         if len(generators) != self.size:
             raise ValueError(f"{len(generators)} dropout generators for {self.size} seeds")
         keep = 1.0 - self.arch.dropout
         shapes = dropout_shapes(self.arch, batch, length)
-        per_seed = [[torch.rand(shape, generator=g, device=device) < keep for shape in shapes] for g in generators]
+        per_seed = [[keep_mask(shape, keep, g) for shape in shapes] for g in generators]
         return [torch.stack(site) for site in zip(*per_seed)]
 
     def state_dict(self, index: int) -> dict[str, torch.Tensor]:

@@ -56,12 +56,14 @@ def train_and_relabel(labels: Store, target: Store, cfg: Config, kind: str, seed
     """Train every seed, write checkpoints and the relabelled-reward store, return the metrics."""
     import torch
 
+    from pipeline.malloc import retain_freed_memory
     from pipeline.reward import reward_metrics, segment_predictions
     from pipeline.reward.relabel import predict_rewards
     from pipeline.reward.train import preference_data, train_ensemble
     from pipeline.reward.transformer import save_checkpoint
     from pipeline.scaling import normalise
 
+    retain_freed_memory()  # the attention maps are re-allocated every step: no mmap/munmap per tensor
     pt, rpt, semi = cfg.pt, cfg.rpt, cfg.pt_semi
     if pt.threads:
         torch.set_num_threads(pt.threads)
