@@ -140,10 +140,12 @@ labels:                 # labels@<source>-<target>-<method>
     anchor_segments: 64
     knn_k: 5
     state_stride: 5
-    batch_size: 8       # N target segments per GW problem
+    batch_size: 16      # N target segments per GW problem (label-accuracy harness, mean of 8 pairs x 3 seeds:
+                        # 8 -> 16 took curriculum 80.9 -> 82.8, scripted 85.6 -> 87.7; 32: 82.1)
     anchors_per_problem: 4   # R random anchors per problem, pinned to the source's least-preferred rows
     appearances: 3      # problems each target segment appears in
-    alpha: 0.5          # GW term weight; 1 - alpha: the anchor pin
+    alpha: 0.7          # GW term weight; 1 - alpha: the anchor pin and the cross-task cost (at N = 16:
+                        # 0.5 -> 0.7 took curriculum 82.8 -> 83.5, scripted 87.7 -> 88.5; 0.8: 83.2)
     prior_weight: 0.0   # rank fusion with random_prior (0: transfer only)
     margin: 0.0         # score differences within it are labelled 0.5
     max_iter: 20        # outer GW iterations (cpa.max_iter for CPA): all-pairs accuracy on faucet-close ->
