@@ -3,9 +3,10 @@ maps: ~150 MB per tensor at the quick shapes, allocated and freed several times 
 
 glibc serves every block over its mmap threshold (at most 32 MB) with a fresh ``mmap`` and returns
 it with ``munmap`` on free, so each step page-faults its large tensors in again: measured on a
-10-epoch reward stage here, 26 of its 63 s were system time. Serving them from the heap and keeping
-freed memory for reuse (``M_MMAP_MAX = 0``, trimming only past 2 GB free) took the same run to
-47 s (4.7 s system time), at the cost of the process keeping its peak heap until it exits. The numbers a stage
+10-epoch reward stage, 26 of its 63 s were system time. Serving them from the heap and keeping
+freed memory for reuse (``M_MMAP_MAX = 0``, trimming only past 2 GB free), together with the
+attention changes of pipeline/reward/transformer.py, took the same run to 44.5 s (4.1 s system
+time), at the cost of the process keeping its peak heap until it exits. The numbers a stage
 computes do not change. PyTorch's CPU tuning guide recommends a caching allocator (jemalloc,
 tcmalloc) for the same reason; this needs none installed.
 """

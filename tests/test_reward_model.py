@@ -193,14 +193,16 @@ def test_normalise_scales_by_episode_length_over_return_range():
 def test_keep_masks_are_scaled_keep_draws_with_the_asked_rate_in_every_16_bit_lane():
     from pipeline.reward.transformer import keep_mask
 
-    mask = keep_mask((1000, 401), 0.9, torch.Generator().manual_seed(0))  # 400400 draws: not a multiple of 4
-    assert mask.shape == (1000, 401) and mask.dtype == torch.float32
+    shape = (1001, 401)  # 401401 draws: not a multiple of 4, so the last 64-bit word is used in part
+    mask = keep_mask(shape, 0.9, torch.Generator().manual_seed(0))
+    assert mask.shape == shape and mask.dtype == torch.float32
     values = mask.unique()
     assert len(values) == 2 and values[0] == 0 and values[1].item() == pytest.approx(1 / 0.9)
-    lanes = (mask.reshape(-1)[: 400400 // 4 * 4].view(-1, 4) > 0).float().mean(0)  # each 64-bit draw's four lanes
-    assert torch.allclose(lanes, torch.full((4,), 0.9), atol=0.003), lanes  # 4 sd of a lane's 100100 draws
-    assert torch.equal(mask, keep_mask((1000, 401), 0.9, torch.Generator().manual_seed(0)))
-    assert not torch.equal(mask, keep_mask((1000, 401), 0.9, torch.Generator().manual_seed(1)))
+    whole_words = mask.numel() // 4 * 4
+    lanes = (mask.reshape(-1)[:whole_words].view(-1, 4) > 0).float().mean(0)  # each 64-bit draw's four lanes
+    assert torch.allclose(lanes, torch.full((4,), 0.9), atol=0.003), lanes  # 3.2 sd of a lane's 100350 draws
+    assert torch.equal(mask, keep_mask(shape, 0.9, torch.Generator().manual_seed(0)))
+    assert not torch.equal(mask, keep_mask(shape, 0.9, torch.Generator().manual_seed(1)))
     assert keep_mask((64,), 1.0, torch.Generator().manual_seed(0)).eq(1.0).all()
     with pytest.raises(ValueError, match="outside"):
         keep_mask((64,), 0.0, torch.Generator())
@@ -221,6 +223,4 @@ def test_retaining_freed_memory_takes_on_glibc():
 
     if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
         pytest.skip("mallopt is glibc's")
-    assert retain_freed_memory()
-    big = torch.empty(64 * 2**20 // 4)  # 64 MB, over glibc's largest mmap threshold: from the heap now
-    del big
+    assert retain_freed_memory()  # mallopt returns 0 for a parameter or value it rejects
