@@ -108,6 +108,18 @@ def label_row(method: str, source, target, cfg: Config, recipe: str, problems) -
             "predicted_ties": metrics["predicted_ties"], "seconds": round(seconds, 3)}
 
 
+def data_name(task: str, recipe: str, cfg: Config) -> str:
+    """A row's data: the recipe, or where the task's suite ignores it (Robomimic's own collector,
+    ``robomimic.collector``) that suite's collector, e.g. ``robomimic-scripted-mh``."""
+    from pipeline.suites import suite_for
+
+    suite = suite_for(task)
+    collector = suite.target_collector(cfg)
+    if recipe == "pebble" or collector == recipe:
+        return recipe
+    return f"{suite.name}-{collector.replace('_', '-')}"
+
+
 def run_harness(params: dict[str, Any], plan: HarnessPlan, progress: Callable[[dict], None] = lambda row: None) -> list[dict]:
     rows = []
     for recipe in plan.recipes:
@@ -121,8 +133,9 @@ def run_harness(params: dict[str, Any], plan: HarnessPlan, progress: Callable[[d
                 problems = prepare(source, target, cfg.cpa, cfg.seed)  # K-means once per pair and seed
                 jobs = [(m, m, cfg) for m in plan.methods]
                 jobs += [(name, m, variant_config(cfg, m, o)) for name, m, o in plan.variants]
+                data = data_name(target_task, recipe, cfg)
                 for name, method, method_cfg in jobs:
-                    row = {**label_row(method, source, target, method_cfg, recipe, problems), "method": name}
+                    row = {**label_row(method, source, target, method_cfg, data, problems), "method": name}
                     rows.append(row)
                     progress(row)
     return rows
@@ -150,7 +163,10 @@ def _pct(value) -> str:
     return "-" if value is None else f"{100 * value:.1f}"
 
 
-def markdown(rows: list[dict], default_method: str, baseline: str = "random_prior") -> str:
+SOURCE_FREE_BASELINES = ("random_prior", "proximity_prior")
+
+
+def markdown(rows: list[dict], default_method: str, baselines: tuple[str, ...] = SOURCE_FREE_BASELINES) -> str:
     summary = summarise(rows)
     lines = ["# Label accuracy (no training): every pair x method x seed x data recipe", "",
              f"Default aligner: `{default_method}`. Accuracy % against the oracle, mean ± std over seeds; "
@@ -179,7 +195,7 @@ def markdown(rows: list[dict], default_method: str, baseline: str = "random_prio
         for r in mine:
             lines.append(f"| {r['pair']}, {r['method']} | {_pct(r['cross'])} | {_pct(r['within'])} | "
                          f"{_pct(r['orientation'])} | {r['seconds']:.2f} |")
-        if baseline in methods:
+        for baseline in (b for b in baselines if b in methods):
             lines += ["", f"Transfer minus the source-free `{baseline}` (points), per pair:", "",
                       "| pair | " + " | ".join(m for m in methods if m != baseline) + " |",
                       "| --- |" + " --- |" * (len(methods) - 1)]

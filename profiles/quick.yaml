@@ -128,6 +128,7 @@ labels:                 # labels@<source>-<target>-<method>
     oracle_labels: 10   # few-shot: this many scripted labels, the rest CPA (paper: 0..20 of 100)
   few_shot_oracle:      # PT's few-shot baseline: only the mixed set's oracle pairs, scripted labels
     oracle_labels: 10   # must equal mixed.oracle_labels (checked)
+  proximity_prior: {}   # no source: a hand nearer the object is better (mean hand-object distance; harness baseline)
   random_prior:         # no source: segments further from uniform-random target rollouts are better
     anchor_episodes: 4  # uniform-random episodes of the target env (own seed stream)
     rollout_length: 500
@@ -146,6 +147,9 @@ labels:                 # labels@<source>-<target>-<method>
     appearances: 3      # problems each target segment appears in
     alpha: 0.7          # GW term weight; 1 - alpha: the anchor pin and the cross-task cost (at N = 16:
                         # 0.5 -> 0.7 took curriculum 82.8 -> 83.5, scripted 87.7 -> 88.5; 0.8: 83.2)
+    descriptor_weight: 0.7  # rank fusion with a Bradley-Terry model fitted on the source's pairs over shared_features
+                        # (harness, curriculum, 8 pairs x 3 seeds: 0 -> 83.5, 0.3 -> 84.8, 0.5 -> 85.0, 0.7 -> 85.3, 1 -> 83.9;
+                        # the source-free proximity_prior alone: 85.2. README: label methods)
     prior_weight: 0.0   # rank fusion with random_prior (0: transfer only)
     margin: 0.0         # score differences within it are labelled 0.5
     max_iter: 20        # outer GW iterations (cpa.max_iter for CPA): all-pairs accuracy on faucet-close ->

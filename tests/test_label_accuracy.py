@@ -38,3 +38,14 @@ def test_harness_writes_rows_for_every_pair_method_and_seed_and_appends(tmp_path
 def test_harness_rejects_an_unknown_method(tmp_path):
     result = CliRunner().invoke(app, ["study", "label-accuracy", "--methods", "magic", "--out", str(tmp_path / "x")])
     assert result.exit_code == 2 and "unknown label method 'magic'" in result.output
+
+
+def test_rows_name_the_data_their_suite_collected():
+    """Meta-World follows the recipe; Robomimic's targets come from its own collector whatever the recipe."""
+    from pipeline.label_accuracy import data_name
+    from tests.conftest import tiny_config
+
+    cfg = tiny_config(target={"collector": "curriculum"})
+    assert data_name("window-open", "curriculum", cfg) == "curriculum"
+    assert data_name("lift-mh", "curriculum", cfg) == "robomimic-scripted-mh"
+    assert data_name("window-open", "pebble", cfg) == "pebble"

@@ -13,8 +13,8 @@ from pipeline.labels.anchors import labels_from_scores, novelty_scores
 from pipeline.labels.cpa import transfer_scores
 from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
 from pipeline.labels.pairs import CPAProblemSet, Segments, pairwise_cost
-from pipeline.labels.rank import (aggregate, anchored_gw_scores, anchored_problems, fuse_ranks, plan_scores, shared_features,
-                                  shared_layouts, source_win_rate)
+from pipeline.labels.rank import (aggregate, anchored_gw_scores, anchored_problems, descriptor_preference, fuse_ranks,
+                                  plan_scores, proximity_prior_labels, shared_features, shared_layouts, source_win_rate)
 
 SETTINGS = GWSettings(epsilon=0.05, max_iter=200, tol=1e-9, sinkhorn_max_iter=2000, sinkhorn_tol=1e-6, marginal_tol=1e-3)
 
@@ -137,3 +137,53 @@ def test_hand_object_features_read_the_layout():
     np.testing.assert_allclose(got, [[16 / 3, 1.0, np.sqrt(2)], [np.sqrt(3), np.sqrt(3), np.sqrt(2)]])
     with pytest.raises(ValueError, match="does not fit observations of 8 dims"):
         shared_features(seg, ("hand_speed",), (slice(7, 10), slice(0, 3)))
+
+
+def _source_pairs_by(distance: np.ndarray, closer_is_better: bool) -> tuple[np.ndarray, ...]:
+    first, second = np.triu_indices(len(distance), k=1)
+    better = distance[second] < distance[first] if closer_is_better else distance[second] > distance[first]
+    return first, second, better.astype(np.float64)
+
+
+def test_descriptor_preference_learns_the_direction_from_the_source():
+    """Source: 4 segments, one descriptor (hand-object distance); the model is fitted on its pairs
+    only, so the target ranking follows whichever direction the source's labels say."""
+    source = np.array([[0.1], [0.3], [0.8], [1.0]])
+    target = np.array([[0.9], [0.2], [0.5], [0.05]])
+    score, weights = descriptor_preference(source, target, *_source_pairs_by(source[:, 0], closer_is_better=True))
+    assert weights[0] < 0
+    np.testing.assert_array_equal(np.argsort(-score), [3, 1, 2, 0])  # nearest target segment first
+    flipped, weights = descriptor_preference(source, target, *_source_pairs_by(source[:, 0], closer_is_better=False))
+    assert weights[0] > 0
+    np.testing.assert_array_equal(np.argsort(-flipped), [0, 2, 1, 3])
+
+
+def test_descriptor_preference_weighs_the_descriptor_that_orders_the_source():
+    """Two descriptors: the source's labels follow the first; the second is noise that ties it to nothing."""
+    rng = np.random.default_rng(0)
+    source = np.stack([np.linspace(0.0, 1.0, 8), rng.permutation(np.linspace(0.0, 1.0, 8))], axis=1)
+    score, weights = descriptor_preference(source, source, *_source_pairs_by(source[:, 0], closer_is_better=True))
+    assert weights[0] < 0 and abs(weights[1]) < abs(weights[0]) / 2
+    with pytest.raises(ValueError, match="every source pair is a tie"):
+        descriptor_preference(source, source, np.array([0]), np.array([1]), np.array([0.5]))
+
+
+def test_proximity_prior_prefers_the_hand_near_the_object():
+    from tests.conftest import tiny_config
+
+    from pipeline.labels.pairs import PairSampler
+    from pipeline.labels.similarity import NotApplicableError
+
+    obs = np.zeros((4, 3, 39))  # Meta-World: hand xyz 0:3, object xyz 4:7
+    obs[:, :, 0] = np.array([0.9, 0.1, 0.5, 0.3])[:, None]  # hand x; the object at the origin
+    returns = np.array([0.0, 3.0, 1.0, 2.0])
+    seg = Segments(obs, np.zeros((4, 3, 4)), returns)
+    assignment = np.array([0, 0, 1, 1])
+    sampler = PairSampler(assignment, 4, np.random.default_rng(0))
+    problems = CPAProblemSet(seg, seg, np.zeros((4, 4)), np.zeros((4, 1)), np.zeros((4, 1)), assignment, sampler,
+                             "window-open", "faucet-close")
+    cfg = tiny_config(cpa={"batch_size": 4})
+    labels = proximity_prior_labels(problems, cfg, 6)
+    np.testing.assert_array_equal(labels.label, labels.oracle_label)  # nearer = higher return here
+    with pytest.raises(NotApplicableError, match="hand/object layout"):
+        proximity_prior_labels(_problems_of("", "window-open"), cfg, 6)

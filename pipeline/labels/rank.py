@@ -19,8 +19,18 @@ w.r.t. the random rollouts' states (:func:`pipeline.labels.anchors.novelty_score
 3. a segment's score in a problem is the plan-weighted source win rate of the rows it receives,
    s_j = sum_i T_ij v_i / sum_i T_ij; its final score is the mean over its problems (rank
    aggregation: pairs inside one K-means cluster are ordered too, no coin flip);
-4. optionally fused with the random prior by normalised ranks (``prior_weight``);
-5. every shared pair is labelled by score difference, 0.5 within ``margin``.
+4. fused by normalised ranks (``descriptor_weight``) with a preference model fitted on the source
+   alone in the shared-descriptor space: Bradley-Terry (logistic, no intercept) on the source's
+   labelled pairs, ``P(i' > i) = sigmoid(w . (phi_i' - phi_i))``, applied to the target segments.
+   GW carries the source's judgement through each task's own geometry; this model carries it
+   through the descriptors both tasks share. They err on different pairs (measured on the
+   harness), so their fused ranks beat either;
+5. optionally fused with the random prior by normalised ranks (``prior_weight``);
+6. every shared pair is labelled by score difference, 0.5 within ``margin``.
+
+``proximity_prior`` (a source-free baseline on the same descriptors): score = minus the mean
+hand-object distance of a segment, i.e. the fixed belief "a hand near the object is better".
+It shows what the source adds over the sign of the descriptor that carries most of the signal.
 """
 
 from __future__ import annotations
@@ -125,6 +135,29 @@ def feature_cost(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return pairwise_cost((source - mean) / scale, (target - mean) / scale, "euclidean")
 
 
+def descriptor_preference(source: np.ndarray, target: np.ndarray, first: np.ndarray, second: np.ndarray,
+                          label: np.ndarray, strength: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Target scores ``(K,)`` and weights ``(F,)`` of a Bradley-Terry model fitted on the source's
+    labelled pairs (``label`` 1 = second preferred; ties skipped) over descriptors z-scored on both
+    tasks together. Each pair enters in both orders, so the fit needs no intercept and has none;
+    ``strength`` is the inverse L2 penalty (the source has a handful of pairs, all separable)."""
+    from sklearn.linear_model import LogisticRegression
+
+    pooled = np.concatenate([source, target])
+    mean, scale = pooled.mean(axis=0), pooled.std(axis=0)
+    scale = np.where(scale > 1e-12, scale, 1.0)
+    z_source, z_target = (source - mean) / scale, (target - mean) / scale
+    decided = label != 0.5
+    if not decided.any():
+        raise ValueError("descriptor_preference: every source pair is a tie; nothing to fit")
+    diff = z_source[second[decided]] - z_source[first[decided]]
+    won = label[decided].astype(np.int64)
+    model = LogisticRegression(fit_intercept=False, C=strength).fit(np.concatenate([diff, -diff]),
+                                                                    np.concatenate([won, 1 - won]))
+    weights = model.coef_[0]
+    return z_target @ weights, weights
+
+
 def anchored_gw_scores(source_features: np.ndarray, value: np.ndarray, target_features: np.ndarray,
                        anchor_features: np.ndarray, problems: np.ndarray, anchor_index: np.ndarray,
                        cost: str, alpha: float, settings: GWSettings,
@@ -170,6 +203,16 @@ def _labelled(problems: CPAProblemSet, cfg: "Config", count: int, score: np.ndar
 
 
 # ---- ALGO LOGIC: the two methods' builders (registered in pipeline.labels.registry)
+def proximity_prior_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> LabelSet:
+    layouts = shared_layouts(problems)
+    if layouts is None:
+        from pipeline.labels.similarity import NotApplicableError
+
+        raise NotApplicableError(f"proximity_prior needs the hand/object layout of {problems.target_task!r}'s suite")
+    score = -shared_features(problems.target, ("hand_object_distance",), layouts[1])[:, 0]
+    return _labelled(problems, cfg, count, score, 0.0)
+
+
 def random_prior_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> LabelSet:
     knobs = cfg.labels.random_prior
     _, states = _anchors(problems, cfg, knobs)
@@ -190,17 +233,30 @@ def cpa_rank_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> Label
     layouts = shared_layouts(problems)
     names = knobs.shared_features if layouts else ()  # where the suite places hand and object
     if names:
-        cross = feature_cost(shared_features(problems.source, names, layouts[0]),
-                             shared_features(problems.target, names, layouts[1]))
+        source_desc = shared_features(problems.source, names, layouts[0])
+        target_desc = shared_features(problems.target, names, layouts[1])
+        cross = feature_cost(source_desc, target_desc)
         cross = cross / max(cross.max(), 1e-12)
     per_problem, plans = anchored_gw_scores(problems.source_features, value, problems.target_features,
                                             segment_features(anchors, cfg.cpa.normalise), batches, anchor_index,
                                             cfg.cpa.cost, knobs.alpha, settings, cross)
     score = aggregate(batches, per_problem, target_count)
+    weights = np.zeros(len(names))
+    if names and knobs.descriptor_weight > 0:
+        first, second, label = _source_pairs(problems.prefs)
+        descriptor, weights = descriptor_preference(source_desc, target_desc, first, second, label)
+        score = fuse_ranks(score, descriptor, knobs.descriptor_weight)
     if knobs.prior_weight > 0:
         novelty = novelty_scores(problems.target.observations, states[:, :: knobs.state_stride], knobs.knn_k)
         score = fuse_ranks(score, novelty, knobs.prior_weight)
     labels = _labelled(problems, cfg, count, score, knobs.margin)
     labels.extra["orientation_share"] = np.array([plan_orientation(problems, plans[:, :, : knobs.batch_size], batches)])
     labels.extra["shared_feature_count"] = np.array([len(names)])  # 0 where the suite has no shared descriptors
+    labels.extra["descriptor_weights"] = weights  # the source-fitted Bradley-Terry weights (z-scored descriptors)
     return labels
+
+
+def _source_pairs(prefs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every source pair i < i' with its label P(i' preferred over i) (prefs[i, i'])."""
+    first, second = np.triu_indices(len(prefs), k=1)
+    return first, second, prefs[first, second]

@@ -74,6 +74,8 @@ class CPARankConfig(RandomPriorConfig):
     anchors_per_problem: int = Field(ge=1, le=256, description="R random anchors added to every problem")
     appearances: int = Field(ge=1, le=100, description="problems each target segment appears in")
     alpha: float = Field(ge=0.0, le=1.0, description="weight of the GW term; 1 - alpha weights the anchor pin")
+    descriptor_weight: float = Field(ge=0.0, le=1.0, description="rank-fusion weight of the source-fitted Bradley-Terry "
+                                     "model on the shared descriptors (0: GW scores only; needs shared_features)")
     prior_weight: float = Field(ge=0.0, le=1.0, description="rank-fusion weight of the random prior (0: transfer only)")
     margin: float = Field(ge=0.0, le=1.0, description="score differences within it are labelled 0.5")
     max_iter: int = Field(ge=1, le=100_000, description="outer GW iterations (the other solver knobs: cpa)")
@@ -130,8 +132,10 @@ METHODS: dict[str, LabelMethod] = {m.name: m for m in (
                 "only the mixed set's oracle pairs", FewShotOracleConfig),
     LabelMethod("random_prior", "pipeline.labels.rank:random_prior_labels", "baseline", "RandPrior",
                 "no source: further from uniform-random target rollouts is better", RandomPriorConfig),
+    LabelMethod("proximity_prior", "pipeline.labels.rank:proximity_prior_labels", "baseline", "ProxPrior",
+                "no source: a hand nearer the object is better (the suite's hand/object layout)", NoKnobsConfig),
     LabelMethod("cpa_rank", "pipeline.labels.rank:cpa_rank_labels", "transfer", "CPA-rank",
-                "beyond the paper: anchored fused GW, rank aggregation over problems", CPARankConfig),
+                "beyond the paper: anchored fused GW, rank aggregation, a source-fitted descriptor model", CPARankConfig),
 )}
 
 
