@@ -1,4 +1,5 @@
-"""Two label methods built on label-free anchors (uniform-random rollouts of the target env).
+"""Label methods built on label-free anchors (uniform-random rollouts of the target env) and on
+the hand/object descriptors every task of a suite shares.
 
 ``random_prior`` (a baseline that uses no source task): score = novelty of a segment's states
 w.r.t. the random rollouts' states (:func:`pipeline.labels.anchors.novelty_scores`).
@@ -202,7 +203,7 @@ def _labelled(problems: CPAProblemSet, cfg: "Config", count: int, score: np.ndar
     return labels
 
 
-# ---- ALGO LOGIC: the two methods' builders (registered in pipeline.labels.registry)
+# ---- ALGO LOGIC: the three methods' builders (registered in pipeline.labels.registry)
 def proximity_prior_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> LabelSet:
     layouts = shared_layouts(problems)
     if layouts is None:
