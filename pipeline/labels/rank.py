@@ -128,12 +128,17 @@ def shared_features(segments: Segments, names: tuple[str, ...], layout: Layout) 
     return np.stack([SHARED_FEATURES[n](segments, layout).astype(np.float64) for n in names], axis=1)
 
 
-def feature_cost(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Cross-task cost (M, K): Euclidean distance of the features z-scored over both tasks together."""
+def pooled_zscores(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both tasks' descriptors z-scored with the statistics of the two together (one shared scale)."""
     pooled = np.concatenate([source, target])
     mean, scale = pooled.mean(axis=0), pooled.std(axis=0)
     scale = np.where(scale > 1e-12, scale, 1.0)
-    return pairwise_cost((source - mean) / scale, (target - mean) / scale, "euclidean")
+    return (source - mean) / scale, (target - mean) / scale
+
+
+def feature_cost(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Cross-task cost (M, K): Euclidean distance of the features z-scored over both tasks together."""
+    return pairwise_cost(*pooled_zscores(source, target), "euclidean")
 
 
 def descriptor_preference(source: np.ndarray, target: np.ndarray, first: np.ndarray, second: np.ndarray,
@@ -144,10 +149,7 @@ def descriptor_preference(source: np.ndarray, target: np.ndarray, first: np.ndar
     ``strength`` is the inverse L2 penalty (the source has a handful of pairs, all separable)."""
     from sklearn.linear_model import LogisticRegression
 
-    pooled = np.concatenate([source, target])
-    mean, scale = pooled.mean(axis=0), pooled.std(axis=0)
-    scale = np.where(scale > 1e-12, scale, 1.0)
-    z_source, z_target = (source - mean) / scale, (target - mean) / scale
+    z_source, z_target = pooled_zscores(source, target)
     decided = label != 0.5
     if not decided.any():
         raise ValueError("descriptor_preference: every source pair is a tie; nothing to fit")
