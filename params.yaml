@@ -155,7 +155,9 @@ labels:                 # labels@<source>-<target>-<method>
     max_iter: 20        # outer GW iterations (cpa.max_iter for CPA): all-pairs accuracy on faucet-close ->
                         # door-close was 0.814 at 200 and 0.815 at 20, at 2.6x less time
     epsilon: 0.1        # all-pairs accuracy on faucet-close -> window-open (curriculum): 0.735 at 0.05, 0.750 at 0.1, 5.8x faster
-    shared_features: [hand_object_distance, hand_object_min_distance]  # cross-task cost; where the suite places hand and object (Meta-World, Robomimic; else skipped, counted 0)
+    shared_features: [hand_object_distance, hand_object_min_distance, object_lift]  # cross-task cost and descriptor model; where the suite places
+                        # hand and object (Meta-World, Robomimic; else skipped, counted 0). object_lift (harness, 3 seeds): Meta-World
+                        # unchanged (85.3 on the 8 pairs, 79.9 held-out), Robomimic lift 45.3 -> 52.3, can 65.3 -> 70.7
 
 iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all seeds of a run batched in one model
   hidden: [256, 256]    # actor, critic, value

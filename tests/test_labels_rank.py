@@ -139,6 +139,16 @@ def test_hand_object_features_read_the_layout():
         shared_features(seg, ("hand_speed",), (slice(7, 10), slice(0, 3)))
 
 
+def test_progress_features_compare_the_segment_end_with_its_start():
+    obs = np.zeros((2, 3, 6))  # hand xyz 0:3, object xyz 3:6
+    obs[0, :, 3:6] = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.1], [0.0, 0.0, 0.3]]  # the object rises 0.3 m
+    obs[0, :, 0:3] = [[3.0, 4.0, 0.0], [9.0, 9.0, 9.0], [0.0, 0.0, 1.3]]  # the hand: 5 m from it, at the end 1 m
+    obs[1, :, 0:3] = [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [2.0, 0.0, 0.0]]  # moves away (1 m -> 2 m), object still
+    seg = Segments(obs, np.zeros((2, 3, 2)), np.zeros(2))
+    got = shared_features(seg, ("hand_object_approach", "object_lift"), (slice(0, 3), slice(3, 6)))
+    np.testing.assert_allclose(got, [[4.0, 0.3], [-1.0, 0.0]])
+
+
 def _source_pairs_by(distance: np.ndarray, closer_is_better: bool) -> tuple[np.ndarray, ...]:
     first, second = np.triu_indices(len(distance), k=1)
     better = distance[second] < distance[first] if closer_is_better else distance[second] > distance[first]

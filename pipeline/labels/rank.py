@@ -97,11 +97,24 @@ def _hand_speed(segments: Segments, layout: Layout) -> np.ndarray:
     return np.linalg.norm(np.diff(segments.observations[:, :, layout[0]], axis=1), axis=2).mean(axis=1)
 
 
+def _hand_object_approach(segments: Segments, layout: Layout) -> np.ndarray:
+    distance = _hand_object(segments, layout)
+    return distance[:, 0] - distance[:, -1]  # > 0: the hand closed in on the object over the segment
+
+
+def _object_lift(segments: Segments, layout: Layout) -> np.ndarray:
+    height = segments.observations[:, :, layout[1]][:, :, 2]
+    return height[:, -1] - height[:, 0]  # > 0: the object rose over the segment (pick-and-place progress)
+
+
 SHARED_FEATURES = {  # per segment, in units every task of a suite shares (metres, action units)
     "hand_object_distance": lambda seg, layout: _hand_object(seg, layout).mean(axis=1),
     "hand_object_min_distance": lambda seg, layout: _hand_object(seg, layout).min(axis=1),
     "hand_speed": _hand_speed,
     "action_magnitude": lambda seg, layout: np.linalg.norm(seg.actions, axis=2).mean(axis=1),
+    # progress over the segment (end minus start): they order Robomimic's demos, not Meta-World's data (README)
+    "hand_object_approach": _hand_object_approach,
+    "object_lift": _object_lift,
 }
 
 
