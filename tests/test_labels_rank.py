@@ -178,6 +178,19 @@ def test_descriptor_preference_weighs_the_descriptor_that_orders_the_source():
         descriptor_preference(source, source, np.array([0]), np.array([1]), np.array([0.5]))
 
 
+def test_a_descriptor_constant_on_the_source_gets_no_weight():
+    """Meta-World's objects do not rise: object_lift is constant on its source, so the descriptor
+    model leaves it out exactly (weight 0), whatever it does on the target, and the ranking is the
+    one of the other descriptor alone."""
+    source = np.array([[0.1, 0.0], [0.3, 0.0], [0.8, 0.0], [1.0, 0.0]])
+    target = np.array([[0.9, 0.3], [0.2, -0.1], [0.5, 0.0], [0.05, 0.2]])
+    pairs = _source_pairs_by(source[:, 0], closer_is_better=True)
+    score, weights = descriptor_preference(source, target, *pairs)
+    assert weights[1] == 0.0 and weights[0] < 0
+    alone, _ = descriptor_preference(source[:, :1], target[:, :1], *pairs)
+    np.testing.assert_array_equal(np.argsort(-score), np.argsort(-alone))
+
+
 def test_proximity_prior_prefers_the_hand_near_the_object():
     from tests.conftest import tiny_config
 

@@ -15,8 +15,8 @@ w.r.t. the random rollouts' states (:func:`pipeline.labels.anchors.novelty_score
    least-preferred segments, which fixes the orientation that plain GW leaves to chance;
    with ``shared_features`` the target columns also pay a cross-task cost: the distance between
    source and target segments on descriptors every task of a suite shares (hand-object distance,
-   hand speed, action size; the suite says where hand and object sit), so a target segment goes
-   to the source rows it resembles;
+   hand speed, action size, the object's rise, the hand's approach; the suite says where hand and
+   object sit), so a target segment goes to the source rows it resembles;
 3. a segment's score in a problem is the plan-weighted source win rate of the rows it receives,
    s_j = sum_i T_ij v_i / sum_i T_ij; its final score is the mean over its problems (rank
    aggregation: pairs inside one K-means cluster are ordered too, no coin flip);
