@@ -185,7 +185,8 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
                         # ensembles (reward seeds 5-9, 10-14) gave PT 53.2 / 99.6%, RPT+CPA-rank 63.6 / 100%. README: Results
   reward_cap_quantile: null  # clip each row's step rewards at this quantile before that scaling (null: off); 0.5
                         # lifted ground truth to 98% but cut PT to 52% (per_seed, curve), and on ensemble_mean lowered
-                        # PT and RPT+CPA-rank on both ensembles tried (5 x 50; README: Results): off
+                        # PT and RPT+CPA-rank on both ensembles tried (5 x 50; README: Results); 0.75: ground truth
+                        # 58.8 -> 90.4%, PT 92.8 -> 90.8%, RPT+CPA-rank 82.8 -> 74.0% (5 x 50): off
   threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time, and 2 threads ran the compiled
                         # 5-seed step 1.8x faster than 1 on the first machine (313 vs 173 seed-steps/s), 1.45x on a later
                         # 2-core VM (114 vs 79, benchmarks/iql_processes.py); use 1 when other jobs share the cores
