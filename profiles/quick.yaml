@@ -189,7 +189,8 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
                         # 58.8 -> 90.4%, PT 92.8 -> 90.8%, RPT+CPA-rank 82.8 -> 74.0% (5 x 50): off
   threads: 2            # torch CPU threads (0 = all): DVC runs one stage at a time, and 2 threads ran the compiled
                         # 5-seed step 1.8x faster than 1 on the first machine (313 vs 173 seed-steps/s), 1.45x on a later
-                        # 2-core VM (114 vs 79, benchmarks/iql_processes.py); use 1 when other jobs share the cores
+                        # 2-core VM (114 vs 79), 1.98x on another (193.5 vs 97.8; benchmarks/iql_processes.py); use 1
+                        # when other jobs share the cores
   compile: true         # torch.compile the update step (inductor on CPU, CUDA graphs on CUDA); false = eager
   robomimic: {temperature: 0.5, dropout: 0.1}  # per-suite override for Robomimic targets (paper Table 4)
 
