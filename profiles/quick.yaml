@@ -229,8 +229,8 @@ video:                  # reports/videos/<run>.gif of the final policy (needs li
   episodes: 2
   seed_index: 0         # which seed of the run
   frame_every: 4
-  size: 240
-  camera: corner
+  size: 240             # frame side in pixels
+  camera: corner        # a Meta-World model camera (corner, topview, behindGripper, ...), turned upright
   robomimic_camera: agentview  # robosuite camera for Robomimic tasks (Robomimic's own datasets use it too)
   fps: 15
   format: gif           # mp4 needs imageio-ffmpeg

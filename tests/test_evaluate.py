@@ -115,6 +115,25 @@ def test_video_gif(tmp_path):
         record_video(expert_batch_policy([1.0]), 1, TASK, 0, 45, cfg.model_copy(update={"seed_index": 1}), tmp_path / "w.gif")
 
 
+@pytest.mark.render
+def test_metaworld_frames_follow_camera_and_size():
+    """video.size and video.camera take effect (gymnasium's renderer once ignored both: 480 x 480 from
+    the free camera), and the corner camera, whose up axis points at the floor, comes out upright."""
+    env = MetaWorldEnv(TASK, seed=0, max_steps=5)
+    try:
+        env.reset()
+        corner, top = env.render("corner", 96), env.render("topview", 64)
+        assert corner.shape == (96, 96, 3) and top.shape == (64, 64, 3)
+        assert corner.reshape(-1, 3).std(axis=0).max() > 10, "a frame of one colour: nothing was rendered"
+        # upright, the red Sawyer arm reaches in from the top right of the corner view (upside down: bottom left)
+        rows, cols = np.nonzero((corner[..., 0] > 120) & (corner[..., 1] < 60) & (corner[..., 2] < 60))
+        assert len(rows) > 50 and rows.mean() < 48 < cols.mean(), "corner frame looks upside down"
+        with pytest.raises(ValueError, match="video.camera: 'no-such-camera'.*corner"):
+            env.render("no-such-camera", 32)
+    finally:
+        env.close()
+
+
 def test_eval_config_bounds():
     with pytest.raises(ConfigError, match="eval.episode_length = 501"):
         tiny_config(eval={"episode_length": 501})

@@ -74,6 +74,8 @@ class MetaWorldEnv:
         self.obs_dim, self.action_dim = OBS_DIM, ACTION_DIM
         self._t = 0
         self._obs: np.ndarray | None = None
+        self._render_key: tuple[str, int] | None = None
+        self._camera_upside_down = False
 
     def reset(self) -> np.ndarray:
         obs, _ = self.env.reset()
@@ -98,10 +100,33 @@ class MetaWorldEnv:
         return Step(self._obs, float(reward), bool(info["success"]), truncated or self._t >= self.max_steps)
 
     def render(self, camera: str, size: int = 240) -> np.ndarray:
-        self.env.render_mode = "rgb_array"
-        self.env.camera_name = camera
-        self.env.width = self.env.height = size
-        return self.env.render()
+        """An upright ``size`` x ``size`` RGB frame from the model camera ``camera``. Gymnasium's renderer
+        fixes its camera and frame size when it is built (setting them later changes nothing: frames
+        came out 480 x 480 from the free camera), so one is built per (camera, size)."""
+        if self._render_key != (camera, size):
+            self._build_renderer(camera, size)
+        frame = self.env.mujoco_renderer.render("rgb_array")
+        return np.ascontiguousarray(frame[::-1, ::-1]) if self._camera_upside_down else frame
+
+    def _build_renderer(self, camera: str, size: int) -> None:
+        import mujoco
+        from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
+
+        model, data = self.env.model, self.env.data
+        cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if cam < 0:
+            names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) for i in range(model.ncam)]
+            raise ValueError(f"video.camera: {camera!r} is not a camera of {self.task}; its cameras: {names}")
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)  # the offscreen buffer bounds a frame
+        model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        self.env.mujoco_renderer.close()
+        self.env.mujoco_renderer = MujocoRenderer(model, data, width=size, height=size, camera_id=cam)
+        scene = self.env.mujoco_renderer._get_viewer("rgb_array").scn
+        # under osmesa's software rendering, shadows and reflections cost 3.6x the rest of a frame (measured)
+        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        # Meta-World's corner cameras point their image's up axis at the floor (xyaxes in xyz_base.xml)
+        self._camera_upside_down = bool(model.cam_mat0[cam].reshape(3, 3)[2, 1] < 0)
+        self._render_key = (camera, size)
 
     def close(self) -> None:
         self.env.close()

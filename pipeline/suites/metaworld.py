@@ -34,11 +34,7 @@ class MetaWorldSuite(Suite):
         return slice(0, 3), slice(4, 7)  # every v3 task: hand xyz, gripper, then the first object's xyz
 
     def video_frame(self, env: MetaWorldEnv, cfg):
-        import numpy as np
-        from PIL import Image
-
-        frame = env.render(camera=cfg.camera)  # gymnasium's renderer: its own frame size, resized
-        return np.asarray(Image.fromarray(frame).resize((cfg.size, cfg.size), Image.BILINEAR))
+        return env.render(camera=cfg.camera, size=cfg.size)
 
 
 METAWORLD = MetaWorldSuite()
