@@ -124,7 +124,8 @@ def test_metaworld_frames_follow_camera_and_size():
         env.reset()
         corner, top = env.render("corner", 96), env.render("topview", 64)
         assert corner.shape == (96, 96, 3) and top.shape == (64, 64, 3)
-        assert corner.reshape(-1, 3).std(axis=0).max() > 10, "a frame of one colour: nothing was rendered"
+        for frame in (corner, top):  # the second renderer too: the first one's GL context was freed
+            assert frame.reshape(-1, 3).std(axis=0).max() > 10, "a frame of one colour: nothing was rendered"
         # upright, the red Sawyer arm reaches in from the top right of the corner view (upside down: bottom left)
         rows, cols = np.nonzero((corner[..., 0] > 120) & (corner[..., 1] < 60) & (corner[..., 2] < 60))
         assert len(rows) > 50 and rows.mean() < 48 < cols.mean(), "corner frame looks upside down"

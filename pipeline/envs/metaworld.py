@@ -122,7 +122,7 @@ class MetaWorldEnv:
         self.env.mujoco_renderer.close()
         self.env.mujoco_renderer = MujocoRenderer(model, data, width=size, height=size, camera_id=cam)
         scene = self.env.mujoco_renderer._get_viewer("rgb_array").scn
-        # under osmesa's software rendering, shadows and reflections cost 3.6x the rest of a frame (measured)
+        # under osmesa's software rendering a frame with shadows and reflections took 3.6x as long (measured)
         scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         # Meta-World's corner cameras point their image's up axis at the floor (xyaxes in xyz_base.xml)
         self._camera_upside_down = bool(model.cam_mat0[cam].reshape(3, 3)[2, 1] < 0)
