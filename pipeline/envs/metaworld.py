@@ -14,7 +14,7 @@ from functools import cache
 
 import numpy as np
 
-from pipeline.envs import UnknownTaskError as _UnknownTask
+from pipeline.envs import UnknownTaskError as _UnknownTask, plain_scene
 
 PAPER_SOURCE_TASKS = ("button-press", "faucet-close")
 PAPER_TARGET_TASKS = ("window-open", "door-close", "drawer-open", "sweep-into")
@@ -121,9 +121,7 @@ class MetaWorldEnv:
         model.vis.global_.offheight = max(model.vis.global_.offheight, size)
         self.env.mujoco_renderer.close()
         self.env.mujoco_renderer = MujocoRenderer(model, data, width=size, height=size, camera_id=cam)
-        scene = self.env.mujoco_renderer._get_viewer("rgb_array").scn
-        # under osmesa's software rendering a frame with shadows and reflections took 3.6x as long (measured)
-        scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        plain_scene(self.env.mujoco_renderer._get_viewer("rgb_array").scn)
         # Meta-World's corner cameras point their image's up axis at the floor (xyaxes in xyz_base.xml)
         self._camera_upside_down = bool(model.cam_mat0[cam].reshape(3, 3)[2, 1] < 0)
         self._render_key = (camera, size)

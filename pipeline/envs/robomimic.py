@@ -21,7 +21,7 @@ from functools import cache
 
 import numpy as np
 
-from pipeline.envs import UnknownTaskError
+from pipeline.envs import UnknownTaskError, plain_scene
 
 # robosuite logs five warnings at import (optional packages, no private macro file), and its import
 # resets the level of its logger, so a filter (which it leaves alone) drops everything below ERROR
@@ -253,8 +253,7 @@ class OffscreenRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
         model.vis.global_.offheight = max(model.vis.global_.offheight, size)
         self._scene = mujoco.MjvScene(model, maxgeom=10_000)
-        # as Meta-World's frames: shadows and reflections nearly halve a 240 px frame's cost under osmesa (0.077 -> 0.040 s)
-        self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        plain_scene(self._scene)
         self._context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._context)
         self._model = model
