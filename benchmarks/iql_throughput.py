@@ -1,7 +1,9 @@
 """IQL update throughput against this machine's GEMM rate, all in one process: seed-steps/s eager vs
-compiled (``iql.compile``) and 1 vs S batched seeds; the FLOPs of one seed-step counted from the layer
-shapes; the rate of the (batch x hidden) @ (hidden x hidden) GEMM, 256x256 at the params' sizes; and
-the fraction of that bound each variant reaches. Writes reports/benchmarks/iql_throughput.json.
+compiled (``iql.compile``) and 1 vs S batched seeds, in float32; the FLOPs of one seed-step counted from
+the layer shapes; the rate of the (batch x hidden) @ (hidden x hidden) GEMM, 256x256 at the params'
+sizes; and the fraction of that bound each variant reaches. Then the compiled S-seed step with
+bfloat16 products (``iql.matmul_dtype: bfloat16``) against the same float32 bound and against the
+bfloat16 GEMM's rate, measured in the same rounds. Writes reports/benchmarks/iql_throughput.json.
 
 Usage: python benchmarks/iql_throughput.py [--seeds 5] [--steps 30] [--rounds 5] [--threads 1]
                                            [--profile/--no-profile] [--stage-steps 0]
@@ -48,10 +50,10 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def gemm_gflops(m: int, k: int, n: int, device: str, seconds: float = 0.25) -> float:
+def gemm_gflops(m: int, k: int, n: int, device: str, seconds: float = 0.25, dtype: torch.dtype = torch.float32) -> float:
     """``(m x k) @ (k x n)`` into a preallocated output, repeated for about ``seconds``."""
-    a, b = torch.randn(m, k, device=device), torch.randn(k, n, device=device)
-    out = torch.empty(m, n, device=device)
+    a, b = torch.randn(m, k, device=device, dtype=dtype), torch.randn(k, n, device=device, dtype=dtype)
+    out = torch.empty(m, n, device=device, dtype=dtype)
     torch.mm(a, b, out=out)
     _sync(device)
     reps, start = 0, time.perf_counter()
@@ -95,10 +97,10 @@ class Variant:
     """One batched model (``seeds`` seeds, eager or compiled) and its data; ``time(steps)`` in seconds.
     ``first_step_s``: its first step, which compiles (cold: inductor's on-disk caches are bypassed)."""
 
-    def __init__(self, cfg: IQLConfig, seeds: int, compiled: bool, device: str):
+    def __init__(self, cfg: IQLConfig, seeds: int, compiled: bool, device: str, matmul_dtype: str = "float32"):
         from torch._inductor import config as inductor_config
 
-        self.cfg = cfg.model_copy(update={"compile": compiled})
+        self.cfg = cfg.model_copy(update={"compile": compiled, "matmul_dtype": matmul_dtype})
         self.seeds, self.device = seeds, device
         self.model = BatchedIQL(self.cfg, list(range(seeds)), OBS_DIM, ACTION_DIM, device)
         self.data = synthetic_data(seeds, DATASET_SIZE, device)
@@ -174,18 +176,23 @@ def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, pro
     cfg = benchmark_config(params)
     flops = flops_per_seed_step(cfg)
     gemm_shape = (cfg.batch_size, cfg.hidden[0], cfg.hidden[0])
+    many = f"{seeds}_seeds"
     variants = {f"{kind}_{n}_seed{'s' if n > 1 else ''}": Variant(cfg, n, kind == "compiled", device)
                 for n in (1, seeds) for kind in ("eager", "compiled")}
-    gemm, rates, fractions = [], {k: [] for k in variants}, {k: [] for k in variants}
-    for _ in range(rounds):  # the GEMM and every variant back to back, so that a fraction shares its round's load
+    bf16 = f"compiled_{many}_bfloat16"
+    variants[bf16] = Variant(cfg, seeds, True, device, "bfloat16")
+    gemm, gemm_bf16, rates, fractions = [], [], {k: [] for k in variants}, {k: [] for k in variants}
+    fraction_bf16 = []
+    for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
         gemm.append(gemm_gflops(*gemm_shape, device))
+        gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16))
         for name, v in variants.items():
             rates[name].append(v.seeds * steps / v.time(steps))
             fractions[name].append(rates[name][-1] * flops / 1e9 / gemm[-1])
+        fraction_bf16.append(rates[bf16][-1] * flops / 1e9 / gemm_bf16[-1])
     median = lambda xs: statistics.median(xs)  # noqa: E731
     seed_steps = {k: median(v) for k, v in rates.items()}
     fraction = {k: median(v) for k, v in fractions.items()}
-    many = f"{seeds}_seeds"
     result = {
         "device": device if device == "cpu" else torch.cuda.get_device_name(),
         "torch": torch.__version__,
@@ -203,6 +210,11 @@ def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, pro
         "compile_speedup_1_seed": median([c / e for c, e in zip(rates["compiled_1_seed"], rates["eager_1_seed"])]),
         f"compile_speedup_{many}": median([c / e for c, e in zip(rates[f"compiled_{many}"], rates[f"eager_{many}"])]),
         f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
+        # bfloat16 products: the float32 fraction above (gemm_fraction[bf16]) can pass 1; this one is
+        # against the bfloat16 GEMM's own rate, the bound that step can reach
+        "gemm_gflops_bfloat16": median(gemm_bf16),
+        f"gemm_fraction_{many}_bfloat16_of_bfloat16_gemm": median(fraction_bf16),
+        f"bfloat16_speedup_compiled_{many}": median([b / a for a, b in zip(rates[f"compiled_{many}"], rates[bf16])]),
         "first_step_s": {k: v.first_step_s for k, v in variants.items()},  # the compiled ones compile there
     }
     if profile and device == "cpu":

@@ -329,6 +329,8 @@ class IQLConfig(Section):
                                               "true) at this quantile of its steps before the return-range scaling; null = no cap")
     threads: int = Field(ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
     compile: bool = Field(description="torch.compile the update step (inductor; CUDA graphs on CUDA); false = eager, no compile time")
+    matmul_dtype: Literal["float32", "bfloat16"] = Field(description="dtype of the networks' matrix products but the output "
+                                                         "layer's (mixed precision); parameters, optimiser and losses stay float32")
     robomimic: IQLSuiteOverride = Field(description="applied for Robomimic targets (paper: 0.5, 0.1)")
 
     def for_task(self, task: str) -> "IQLConfig":
@@ -370,6 +372,7 @@ class IPLConfig(Section):
         # IPL trains on neither the ground truth nor reward models and has no per-suite overrides: record all as off
         return IQLConfig(**shared, normalise_ground_truth=False, reward_models="per_seed",
                          reward_cap_quantile=None, compile=False,  # IPL's own step is eager
+                         matmul_dtype="float32",  # IPL's networks keep float32 products
                          robomimic=IQLSuiteOverride(temperature=None, dropout=None))
 
 

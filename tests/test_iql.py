@@ -73,6 +73,32 @@ def test_batched_seeds_equal_lone_seeds(tiny_data, dropout):
     assert not torch.allclose(first["actor.layers.0.weight"], second["actor.layers.0.weight"]), "seeds must differ"
 
 
+def test_bfloat16_products_round_all_layers_but_the_output():
+    """``matmul_dtype: bfloat16`` runs the hidden products on rounded inputs (the forward moves by
+    about bfloat16's precision, not more) and leaves the output layer and every parameter float32."""
+    fp32, bf16 = EnsembleMLP(2, 1, 6, (64, 64), 3), EnsembleMLP(2, 1, 6, (64, 64), 3, compute_dtype=torch.bfloat16)
+    for net in (fp32, bf16):
+        net.initialise(seed_generators([1, 2], salt=1))
+    assert [layer.compute_dtype for layer in bf16.layers] == [torch.bfloat16, torch.bfloat16, None]
+    assert all(p.dtype == torch.float32 for p in bf16.parameters())
+    x = torch.randn(2, 32, 6, generator=torch.Generator().manual_seed(0))
+    want, got = fp32(x), bf16(x)
+    assert got.dtype == torch.float32
+    error = ((got - want).abs().max() / want.abs().max()).item()
+    assert 1e-4 < error < 3e-2, error  # rounded (float32 alone agrees to ~1e-7), to bfloat16's 2^-8 per product
+
+
+def test_bfloat16_iql_keeps_seeds_independent(tiny_data):
+    """Rounding is per element, so a batched bfloat16 run's seed equals that seed trained alone."""
+    batched = trained(tiny_data, [3, 5], matmul_dtype="bfloat16")
+    alone = trained(tiny_data, [5], matmul_dtype="bfloat16")
+    copies = {"critic": 2, "target_critic": 2}
+    for name, value in member(alone, 0, copies).items():
+        torch.testing.assert_close(member(batched, 1, copies)[name], value, rtol=1e-5, atol=1e-6, msg=name)
+    fp32 = trained(tiny_data, [5], matmul_dtype="float32")
+    assert not torch.equal(fp32.state_dict()["actor.layers.0.weight"], alone.state_dict()["actor.layers.0.weight"])
+
+
 def test_initialisation_depends_only_on_the_seed():
     a, b = EnsembleMLP(2, 2, 5, (7,), 3), EnsembleMLP(1, 2, 5, (7,), 3)
     a.initialise(seed_generators([4, 9], salt=1))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from torch._dynamo.utils import counters
 
@@ -13,13 +14,16 @@ from tests.conftest import tiny_config
 TASK = "window-open"
 
 
-def test_compiled_update_matches_eager():
+@pytest.mark.parametrize("matmul_dtype", ["float32", "bfloat16"])
+def test_compiled_update_matches_eager(matmul_dtype):
     """Four steps of two seeds with dropout and the cosine actor rate (it reaches 0 at the last
     step): every loss, parameter and optimiser tensor agrees to float tolerance, and the step
-    compiles once (one graph, no recompilation per step)."""
+    compiles once (one graph, no recompilation per step). With bfloat16 products too: both round
+    the same inputs, so they agree as closely."""
     cfg = tiny_config(target={"episode_length": 40, "segment_length": 10, "num_segments": 10,
                               "scripted": {"random_action_probs": [0.0, 0.5], "episodes_per_level": 1, "random_episodes": 1}},
-                      iql={"hidden": [16, 16], "batch_size": 8, "steps": 4, "dropout": 0.1, "actor_schedule": "cosine", "compile": False})
+                      iql={"hidden": [16, 16], "batch_size": 8, "steps": 4, "dropout": 0.1, "actor_schedule": "cosine", "compile": False,
+                           "matmul_dtype": matmul_dtype})
     arrays = collect_scripted(TASK, cfg.target, seed=0)[0]
     seeds = [3, 5]
     data = offline_data(arrays, resolve_rewards("ground-truth", arrays, seeds, cfg.iql)[0], "cpu")

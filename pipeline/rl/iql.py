@@ -146,11 +146,12 @@ class BatchedIQL(nn.Module):
     def __init__(self, cfg: IQLConfig, seeds: Sequence[int], obs_dim: int, action_dim: int, device: str = "cpu"):
         super().__init__()
         self.cfg, self.seeds, self.device = cfg, [int(s) for s in seeds], device
-        n = len(self.seeds)
-        self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout)
+        n, dtype = len(self.seeds), getattr(torch, cfg.matmul_dtype)
+        dtype = None if dtype == torch.float32 else dtype
+        self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout, dtype)
         self.log_std = nn.Parameter(torch.zeros(n, 1, action_dim))
-        self.critic = EnsembleMLP(n, 2, obs_dim + action_dim, cfg.hidden, 1)
-        self.value = EnsembleMLP(n, 1, obs_dim, cfg.hidden, 1)
+        self.critic = EnsembleMLP(n, 2, obs_dim + action_dim, cfg.hidden, 1, compute_dtype=dtype)
+        self.value = EnsembleMLP(n, 1, obs_dim, cfg.hidden, 1, compute_dtype=dtype)
         init = seed_generators(self.seeds, INIT_SALT)  # CPU draws: identical on every device
         for net in (self.actor, self.critic, self.value):
             net.initialise(init)

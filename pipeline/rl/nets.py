@@ -17,11 +17,14 @@ from torch import nn
 
 
 class EnsembleLinear(nn.Module):
-    """``members`` independent affine maps ``x[e] @ W[e] + b[e]``."""
+    """``members`` independent affine maps ``x[e] @ W[e] + b[e]``. With ``compute_dtype`` (bfloat16)
+    the product runs on ``x`` and ``W`` rounded to it, as mixed precision does; parameters, gradients
+    and the bias stay float32."""
 
-    def __init__(self, members: int, in_features: int, out_features: int):
+    def __init__(self, members: int, in_features: int, out_features: int, compute_dtype: torch.dtype | None = None):
         super().__init__()
         self.members, self.in_features, self.out_features = members, in_features, out_features
+        self.compute_dtype = compute_dtype
         self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
         self.bias = nn.Parameter(torch.empty(members, 1, out_features))
 
@@ -35,17 +38,25 @@ class EnsembleLinear(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         # bmm + add, not baddbmm: compiled, the bias joins the ReLU's loop instead of a copy into the output
-        return torch.bmm(x, self.weight) + self.bias
+        if self.compute_dtype is None:
+            return torch.bmm(x, self.weight) + self.bias
+        return torch.bmm(x.to(self.compute_dtype), self.weight.to(self.compute_dtype)).float() + self.bias
 
 
 class EnsembleMLP(nn.Module):
-    """ReLU MLP per member; ``copies`` members per seed (2 for twin critics), laid out seed-major."""
+    """ReLU MLP per member; ``copies`` members per seed (2 for twin critics), laid out seed-major.
+    ``compute_dtype`` applies to every layer but the output one: a bfloat16 output would round
+    Q(s, a) ~ 100 by ~0.4, more than the advantages IQL weighs by, and the output layer is a
+    negligible share of the FLOPs."""
 
-    def __init__(self, seeds: int, copies: int, in_dim: int, hidden: Sequence[int], out_dim: int, dropout: float = 0.0):
+    def __init__(self, seeds: int, copies: int, in_dim: int, hidden: Sequence[int], out_dim: int, dropout: float = 0.0,
+                 compute_dtype: torch.dtype | None = None):
         super().__init__()
         self.seeds, self.copies, self.dropout = seeds, copies, dropout
         dims = [in_dim, *hidden, out_dim]
-        self.layers = nn.ModuleList(EnsembleLinear(seeds * copies, a, b) for a, b in zip(dims[:-1], dims[1:]))
+        last = len(dims) - 2
+        self.layers = nn.ModuleList(EnsembleLinear(seeds * copies, a, b, None if i == last else compute_dtype)
+                                    for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])))
 
     def initialise(self, generators: Sequence[torch.Generator]) -> None:
         """Draw seed ``s``'s members from ``generators[s]``, layer by layer, copy by copy."""

@@ -25,7 +25,7 @@ def checkpoint(model: BatchedIQL, meta: dict) -> dict:
 
 def load_policy(ckpt: dict, device: str = "cpu") -> BatchedIQL:
     # inference is eager; the reward keys only shaped training (older checkpoints lack them)
-    older = {"reward_models": "per_seed", "reward_cap_quantile": None}
+    older = {"reward_models": "per_seed", "reward_cap_quantile": None, "matmul_dtype": "float32"}
     cfg = IQLConfig.model_validate({**older, **_tuples(ckpt["cfg"]), "compile": False})
     model = BatchedIQL(cfg, ckpt["seeds"], ckpt["meta"]["obs_dim"], ckpt["meta"]["action_dim"], device)
     model.load_state_dict(ckpt["state"])
