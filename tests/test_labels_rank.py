@@ -149,6 +149,15 @@ def test_progress_features_compare_the_segment_end_with_its_start():
     np.testing.assert_allclose(got, [[4.0, 0.3], [-1.0, 0.0]])
 
 
+def test_object_motion_features_measure_net_and_travelled_distance():
+    obs = np.zeros((2, 3, 6))  # hand xyz 0:3, object xyz 3:6
+    obs[0, :, 3:6] = [[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [0.0, 0.0, 0.0]]  # out 5 m and back: net 0, path 10
+    obs[1, :, 3:6] = [[1.0, 1.0, 1.0], [1.0, 1.0, 1.5], [1.0, 1.0, 3.0]]  # rises 2 m in two legs
+    seg = Segments(obs, np.zeros((2, 3, 2)), np.zeros(2))
+    got = shared_features(seg, ("object_displacement", "object_path"), (slice(0, 3), slice(3, 6)))
+    np.testing.assert_allclose(got, [[0.0, 10.0], [2.0, 2.0]])
+
+
 def _source_pairs_by(distance: np.ndarray, closer_is_better: bool) -> tuple[np.ndarray, ...]:
     first, second = np.triu_indices(len(distance), k=1)
     better = distance[second] < distance[first] if closer_is_better else distance[second] > distance[first]

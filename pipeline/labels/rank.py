@@ -102,6 +102,15 @@ def _hand_object_approach(segments: Segments, layout: Layout) -> np.ndarray:
     return distance[:, 0] - distance[:, -1]  # > 0: the hand closed in on the object over the segment
 
 
+def _object_displacement(segments: Segments, layout: Layout) -> np.ndarray:
+    position = segments.observations[:, :, layout[1]]
+    return np.linalg.norm(position[:, -1] - position[:, 0], axis=1)  # how far the object moved over the segment
+
+
+def _object_path(segments: Segments, layout: Layout) -> np.ndarray:
+    return np.linalg.norm(np.diff(segments.observations[:, :, layout[1]], axis=1), axis=2).sum(axis=1)
+
+
 def _object_lift(segments: Segments, layout: Layout) -> np.ndarray:
     height = segments.observations[:, :, layout[1]][:, :, 2]
     return height[:, -1] - height[:, 0]  # > 0: the object rose over the segment (pick-and-place progress)
@@ -115,6 +124,8 @@ SHARED_FEATURES = {  # per segment, in units every task of a suite shares (metre
     # progress over the segment (end minus start): they order Robomimic's demos, not Meta-World's data (README)
     "hand_object_approach": _hand_object_approach,
     "object_lift": _object_lift,
+    "object_displacement": _object_displacement,
+    "object_path": _object_path,
 }
 
 
