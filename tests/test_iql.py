@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -97,6 +99,18 @@ def test_bfloat16_iql_keeps_seeds_independent(tiny_data):
         torch.testing.assert_close(member(batched, 1, copies)[name], value, rtol=1e-5, atol=1e-6, msg=name)
     fp32 = trained(tiny_data, [5], matmul_dtype="float32")
     assert not torch.equal(fp32.state_dict()["actor.layers.0.weight"], alone.state_dict()["actor.layers.0.weight"])
+
+
+def test_bfloat16_on_a_cpu_without_native_support_warns(monkeypatch):
+    import pipeline.rl.iql as iql_module
+
+    monkeypatch.setattr(iql_module, "native_bfloat16", lambda device: False)
+    with pytest.warns(UserWarning, match="iql.matmul_dtype: bfloat16 on a cpu without native bfloat16"):
+        BatchedIQL(iql(hidden=[8], matmul_dtype="bfloat16"), [0], 39, 4)
+    monkeypatch.setattr(iql_module, "native_bfloat16", lambda device: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        BatchedIQL(iql(hidden=[8], matmul_dtype="bfloat16"), [0], 39, 4)
 
 
 def test_initialisation_depends_only_on_the_seed():

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -33,7 +34,7 @@ from torch.func import functional_call, grad_and_value
 from tqdm import tqdm
 
 from pipeline.config import IQLConfig
-from pipeline.rl.nets import EnsembleMLP, repeat_members, seed_generators
+from pipeline.rl.nets import EnsembleMLP, native_bfloat16, repeat_members, seed_generators
 from pipeline.rl.updates import advantage_weights, awr_actor_loss, expectile_loss, polyak_update, q_loss, td_target
 from pipeline.scaling import return_range_scale
 
@@ -148,6 +149,10 @@ class BatchedIQL(nn.Module):
         self.cfg, self.seeds, self.device = cfg, [int(s) for s in seeds], device
         n, dtype = len(self.seeds), getattr(torch, cfg.matmul_dtype)
         dtype = None if dtype == torch.float32 else dtype
+        if dtype is not None and not native_bfloat16(device):
+            warnings.warn(f"iql.matmul_dtype: {cfg.matmul_dtype} on a {device} without native bfloat16 products "
+                          "(AVX512-BF16 or AMX): they are emulated and may run slower than float32; set "
+                          "iql.matmul_dtype: float32", stacklevel=2)
         self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout, dtype)
         self.log_std = nn.Parameter(torch.zeros(n, 1, action_dim))
         self.critic = EnsembleMLP(n, 2, obs_dim + action_dim, cfg.hidden, 1, compute_dtype=dtype)

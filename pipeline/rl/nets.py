@@ -90,6 +90,14 @@ class EnsembleMLP(nn.Module):
         ]
 
 
+def native_bfloat16(device: str | torch.device) -> bool:
+    """Whether bfloat16 products run natively (CUDA; a CPU with AVX512-BF16 or AMX, through oneDNN):
+    elsewhere they are emulated and can run slower than float32."""
+    if torch.device(device).type == "cuda":
+        return True
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def repeat_members(x: torch.Tensor, copies: int) -> torch.Tensor:
     """``(S, B, d)`` -> ``(S * copies, B, d)``, seed-major, to feed a ``copies``-member-per-seed MLP."""
     return x.repeat_interleave(copies, dim=0) if copies > 1 else x
