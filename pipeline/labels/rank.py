@@ -124,6 +124,7 @@ SHARED_FEATURES = {  # per segment, in units every task of a suite shares (metre
     # progress over the segment (end minus start): they order Robomimic's demos, not Meta-World's data (README)
     "hand_object_approach": _hand_object_approach,
     "object_lift": _object_lift,
+    # how far the object moved (net, and path length): no gain on either suite, not in the default (README)
     "object_displacement": _object_displacement,
     "object_path": _object_path,
 }

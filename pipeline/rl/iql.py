@@ -147,13 +147,13 @@ class BatchedIQL(nn.Module):
     def __init__(self, cfg: IQLConfig, seeds: Sequence[int], obs_dim: int, action_dim: int, device: str = "cpu"):
         super().__init__()
         self.cfg, self.seeds, self.device = cfg, [int(s) for s in seeds], device
-        n, dtype = len(self.seeds), getattr(torch, cfg.matmul_dtype)
-        dtype = None if dtype == torch.float32 else dtype
+        n = len(self.seeds)
+        dtype = None if cfg.matmul_dtype == "float32" else getattr(torch, cfg.matmul_dtype)  # None: plain float32
         if dtype is not None and not native_bfloat16(device):
             warnings.warn(f"iql.matmul_dtype: {cfg.matmul_dtype} on a {device} without native bfloat16 products "
                           "(AVX512-BF16 or AMX): they are emulated and may run slower than float32; set "
                           "iql.matmul_dtype: float32", stacklevel=2)
-        self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout, dtype)
+        self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout, compute_dtype=dtype)
         self.log_std = nn.Parameter(torch.zeros(n, 1, action_dim))
         self.critic = EnsembleMLP(n, 2, obs_dim + action_dim, cfg.hidden, 1, compute_dtype=dtype)
         self.value = EnsembleMLP(n, 1, obs_dim, cfg.hidden, 1, compute_dtype=dtype)
