@@ -3,9 +3,11 @@ compiled (``iql.compile``) and 1 vs S batched seeds, in float32; the FLOPs of on
 the layer shapes; the rate of the (batch x hidden) @ (hidden x hidden) GEMM, 256x256 at the params'
 sizes; and the fraction of that bound each variant reaches. Then the compiled S-seed step with
 bfloat16 products (``iql.matmul_dtype: bfloat16``) against the same float32 bound and against the
-bfloat16 GEMM's rate, measured in the same rounds. Writes reports/benchmarks/iql_throughput.json.
+bfloat16 GEMM's rate, measured in the same rounds. And ``--runs`` runs of S seeds trained as one
+model (`pearl policy` with repeated --rewards/--out, bfloat16) against one run of S seeds: the gain
+per seed-step from batching runs. Writes reports/benchmarks/iql_throughput.json.
 
-Usage: python benchmarks/iql_throughput.py [--seeds 5] [--steps 30] [--rounds 5] [--threads 1]
+Usage: python benchmarks/iql_throughput.py [--seeds 5] [--runs 2] [--steps 30] [--rounds 5] [--threads 1]
                                            [--profile/--no-profile] [--stage-steps 0]
 
 On a shared machine absolute rates move with the load, so each of ``rounds`` rounds times the GEMM
@@ -168,7 +170,7 @@ def stage_peak_memory(seeds: int, steps: int) -> dict:
     return {"seeds": seeds, "steps": steps, "wall_s": wall, "peak_rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}
 
 
-def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, profile: bool = True, stage_steps: int = 0,
+def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, threads: int = 1, profile: bool = True, stage_steps: int = 0,
          device: str = "auto", params: Path = Path("params.yaml"), out: Path = Path("reports/benchmarks/iql_throughput.json")) -> None:
     device = resolve_device(device)
     if threads:
@@ -181,6 +183,9 @@ def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, pro
                 for n in (1, seeds) for kind in ("eager", "compiled")}
     bf16 = f"compiled_{many}_bfloat16"
     variants[bf16] = Variant(cfg, seeds, True, device, "bfloat16")
+    batched_runs = f"compiled_{runs}_runs_x_{many}_bfloat16"  # runs x seeds members in one model
+    if runs > 1:
+        variants[batched_runs] = Variant(cfg, runs * seeds, True, device, "bfloat16")
     gemm, gemm_bf16, rates, fractions = [], [], {k: [] for k in variants}, {k: [] for k in variants}
     fraction_bf16 = []
     for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
@@ -215,6 +220,9 @@ def main(seeds: int = 5, steps: int = 30, rounds: int = 5, threads: int = 1, pro
         "gemm_gflops_bfloat16": median(gemm_bf16),
         f"gemm_fraction_{many}_bfloat16_of_bfloat16_gemm": median(fraction_bf16),
         f"bfloat16_speedup_compiled_{many}": median([b / a for a, b in zip(rates[f"compiled_{many}"], rates[bf16])]),
+        # per seed-step: > 1 where runs batched into one model beat one run's model (a GPU's idle width)
+        **({f"run_batching_speedup_{runs}_runs_x_{many}_bfloat16": median([b / a for a, b in zip(rates[bf16], rates[batched_runs])])}
+           if runs > 1 else {}),
         "first_step_s": {k: v.first_step_s for k, v in variants.items()},  # the compiled ones compile there
     }
     if profile and device == "cpu":

@@ -254,6 +254,13 @@ CASES = {
     "policy: obs_dim other than the environment's": Case(
         lambda tiny, tmp: policy_cmd(tiny, tmp, damaged_target(other_env_dims, "dims")(tiny, tmp)),
         ("dims.zarr", "obs_dim, action_dim = (38, 4)", "environment has (39, 4)")),
+    "policy: two --rewards, one --out": Case(
+        lambda tiny, tmp: policy_cmd(tiny, tmp, tiny / "target.zarr") + ["--rewards", "ground-truth"],
+        ("2 --rewards need as many --out (1 given)",)),
+    "policy: two runs into one --out": Case(
+        lambda tiny, tmp: policy_cmd(tiny, tmp, tiny / "target.zarr")
+        + ["--rewards", "ground-truth", "--out", tmp / "policy", "--curves", tmp / "other.tsv"],
+        ("distinct --out paths",)),
     "evaluate: zero-byte policy.pt": Case(
         lambda tiny, tmp: ["evaluate", "--policy", policy_file(tmp, b""), "--out", tmp / "e.json", "--params", tiny / "params.yaml"],
         ("policy.pt", "0 bytes")),

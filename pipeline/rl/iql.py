@@ -185,6 +185,22 @@ class BatchedIQL(nn.Module):
     def num_seeds(self) -> int:
         return len(self.seeds)
 
+    def select(self, members: Sequence[int]) -> "BatchedIQL":
+        """A model of the given members (indices into ``seeds``) with their weights: how a model that
+        trained several runs at once is split back into one model per run. Weights only: the part
+        is for saving and acting, its optimisers start afresh."""
+        obs_dim, action_dim = self.value.layers[0].in_features, self.actor.layers[-1].out_features
+        part = BatchedIQL(self.cfg, [self.seeds[m] for m in members], obs_dim, action_dim, self.device)
+        state = {}
+        for key, tensor in self.state_dict().items():
+            copies, rest = divmod(tensor.shape[0], self.num_seeds)  # 1 per seed, 2 for the twin critics
+            if rest or not copies:
+                raise ValueError(f"{key}: leading size {tensor.shape[0]} is no multiple of the {self.num_seeds} seeds")
+            rows = torch.tensor([m * copies + c for m in members for c in range(copies)], device=tensor.device)
+            state[key] = tensor.index_select(0, rows)
+        part.load_state_dict(state)
+        return part
+
     def _min_target_q(self, obs_act: torch.Tensor) -> torch.Tensor:
         """The target critics' min over the twins ``(S, T)`` of ``obs_act`` already repeated per twin."""
         return self.target_critic(obs_act).view(self.num_seeds, 2, -1).min(dim=1).values

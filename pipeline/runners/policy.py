@@ -28,28 +28,72 @@ class PolicyPaths:
 
 
 def run(cfg: Config, paths: PolicyPaths) -> str:
-    """Train IQL for every seed at once and write the policy folder, the curve and the timings."""
+    """Train IQL for every seed of one run at once and write the policy folder, the curve and the timings."""
+    return run_batched(cfg, [paths])
+
+
+def run_batched(cfg: Config, runs: Sequence[PolicyPaths]) -> str:
+    """Train several runs on one target store as one model, run after run along the member axis,
+    then write each run's folder, curve and timings as :func:`run` would. A member's initialisation,
+    dropout and minibatches come from its seed alone, so each run trains as it would by itself (up
+    to floating-point reassociation); what the runs share is each step's kernels and one set of
+    curve rollouts, which is where batching pays on a GPU."""
     import torch
 
     from pipeline.rl.iql import BatchedIQL, offline_data, train_iql
 
-    if paths.rewards not in REWARD_SOURCES and (reason := not_applicable.folder_reason(Path(paths.rewards).parent)):
-        return write_not_applicable(paths.out, paths.curves, reason)
-    seeds = list(paths.seeds) if paths.seeds is not None else default_seeds(paths.rewards, cfg.seed)
+    check_batchable(runs)
+    messages, live = [], []
+    for paths in runs:
+        if paths.rewards not in REWARD_SOURCES and (reason := not_applicable.folder_reason(Path(paths.rewards).parent)):
+            messages.append(write_not_applicable(paths.out, paths.curves, reason))
+        else:
+            live.append(paths)
+    if not live:
+        return "\n".join(messages)
     if cfg.iql.threads:
         torch.set_num_threads(cfg.iql.threads)
     device = resolve_device(cfg.device)
-    store = read_store(paths.target, "target")
-    reward_matrix, reward_meta = resolve_rewards(paths.rewards, store.arrays, seeds, cfg.iql)
-    data = offline_data(store.arrays, reward_matrix, device)
+    store = read_store(live[0].target, "target")
+    seeds = [list(p.seeds) if p.seeds is not None else default_seeds(p.rewards, cfg.seed) for p in live]
+    resolved = [resolve_rewards(p.rewards, store.arrays, s, cfg.iql) for p, s in zip(live, seeds)]
+    data = offline_data(store.arrays, np.concatenate([rewards for rewards, _ in resolved]), device)
     task, obs_dim, action_dim = store.attrs["task"], store.attrs["obs_dim"], store.attrs["action_dim"]
-    model = BatchedIQL(cfg.iql.for_task(task), seeds, obs_dim, action_dim, device)
+    model = BatchedIQL(cfg.iql.for_task(task), [x for s in seeds for x in s], obs_dim, action_dim, device)
     curve, elapsed = train_with_curve(
         model, lambda curve_success: train_iql(model, data, cfg.iql.steps, cfg.iql.eval_interval, curve_success),
         store, cfg, device)
-    meta = {"task": task, "target": str(paths.target), "obs_dim": obs_dim, "action_dim": action_dim, **reward_meta,
-            "params": {"seed": cfg.seed, "device": cfg.device, "iql": to_params(cfg.iql), "eval": to_params(cfg.eval)}}
-    return save_run(model, meta, curve, cfg.iql.steps, paths.out, paths.curves, "policy", elapsed, device)
+    names = [p.out.name for p in live]
+    begin = 0
+    for paths, run_seeds, (_, reward_meta) in zip(live, seeds, resolved):
+        members = range(begin, begin + len(run_seeds))
+        begin += len(run_seeds)
+        part = model if len(live) == 1 else model.select(members)
+        meta = {"task": task, "target": str(paths.target), "obs_dim": obs_dim, "action_dim": action_dim, **reward_meta,
+                "params": {"seed": cfg.seed, "device": cfg.device, "iql": to_params(cfg.iql), "eval": to_params(cfg.eval)}}
+        timing = {"batched_with": [n for n in names if n != paths.out.name]} if len(live) > 1 else {}
+        messages.append(save_run(part, meta, curve_members(curve, members), cfg.iql.steps, paths.out, paths.curves, "policy",
+                                 elapsed, device, **timing))
+    return "\n".join(messages)
+
+
+def check_batchable(runs: Sequence[PolicyPaths]) -> None:
+    """Runs trained as one model share a target store and write to distinct folders and curves."""
+    if not runs:
+        raise ValueError("no run to train")
+    targets = {Path(p.target) for p in runs}
+    if len(targets) > 1:
+        raise ValueError(f"runs trained together must share one target store, got {sorted(map(str, targets))}")
+    for what in ("out", "curves"):
+        paths = [Path(getattr(p, what)) for p in runs]
+        if len(set(paths)) < len(paths):
+            raise ValueError(f"runs trained together need distinct --{what} paths, got {[str(x) for x in paths]}")
+
+
+def curve_members(curve: list[dict], members: range) -> list[dict]:
+    """The learning curve of ``members`` (a run's slice of a run-batched model): every per-member
+    list cut to them, the step kept."""
+    return [{k: v[members.start:members.stop] if isinstance(v, list) else v for k, v in row.items()} for row in curve]
 
 
 def default_seeds(rewards: str, base_seed: int) -> list[int]:

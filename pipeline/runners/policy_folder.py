@@ -90,13 +90,14 @@ def train_with_curve(model: BatchedIQL, train: Callable[[Callable], list[dict]],
 
 
 def save_run(model: BatchedIQL, meta: dict, curve: list[dict], steps: int, out: Path, curves: Path, stage: str,
-             elapsed: float, device: str) -> str:
-    """Write the policy folder, the learning curve and the timings; return the summary line."""
+             elapsed: float, device: str, **timing: object) -> str:
+    """Write the policy folder, the learning curve and the timings (``timing``: more fields for the
+    timings record); return the summary line."""
     seeds = model.seeds
     summary = {"run": out.name, "seeds": seeds, "steps": steps,  # no clock, no host: a DVC out
                "final_curve_success": curve[-1]["success"] if curve else None, **meta}
     save_policy(out, checkpoint(model, meta), summary)
     tsv, js = write_curve(curve, seeds, curves)
-    write_timings(out.name, stage, train_seconds=elapsed, device=device, seeds=len(seeds), steps=steps)
+    write_timings(out.name, stage, train_seconds=elapsed, device=device, seeds=len(seeds), steps=steps, **timing)
     return (f"wrote {out / POLICY_FILE}, {tsv}, {js}: {len(seeds)} seeds x {steps} steps in {elapsed:.0f} s; "
             f"last curve success {curve[-1]['success'] if curve else '-'}")
