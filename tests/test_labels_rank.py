@@ -158,6 +158,17 @@ def test_object_motion_features_measure_net_and_travelled_distance():
     np.testing.assert_allclose(got, [[0.0, 10.0], [2.0, 2.0]])
 
 
+def test_height_and_end_distance_features_read_where_the_object_and_hand_are():
+    obs = np.zeros((2, 3, 6))  # hand xyz 0:3, object xyz 3:6
+    obs[0, :, 3:6] = [[0.0, 0.0, 0.2], [0.0, 0.0, 0.5], [0.0, 0.0, 0.2]]  # up 0.3 m and back down
+    obs[0, :, 0:3] = [[3.0, 4.0, 0.2], [0.0, 0.0, 0.5], [0.0, 0.0, 1.2]]  # ends 1 m above the object
+    obs[1, :, 3:6] = [[0.0, 0.0, 1.0]] * 3  # held still at 1 m
+    seg = Segments(obs, np.zeros((2, 3, 2)), np.zeros(2))
+    names = ("object_height", "object_raised", "hand_object_final_distance")
+    got = shared_features(seg, names, (slice(0, 3), slice(3, 6)))
+    np.testing.assert_allclose(got, [[0.3, 0.1, 1.0], [1.0, 0.0, 1.0]])
+
+
 def _source_pairs_by(distance: np.ndarray, closer_is_better: bool) -> tuple[np.ndarray, ...]:
     first, second = np.triu_indices(len(distance), k=1)
     better = distance[second] < distance[first] if closer_is_better else distance[second] > distance[first]

@@ -116,9 +116,20 @@ def _object_lift(segments: Segments, layout: Layout) -> np.ndarray:
     return height[:, -1] - height[:, 0]  # > 0: the object rose over the segment (pick-and-place progress)
 
 
+def _object_height(segments: Segments, layout: Layout) -> np.ndarray:
+    return segments.observations[:, :, layout[1]][:, :, 2].mean(axis=1)  # where the object is held, not how it moved
+
+
+def _object_raised(segments: Segments, layout: Layout) -> np.ndarray:
+    height = segments.observations[:, :, layout[1]][:, :, 2]
+    return height.mean(axis=1) - height.min(axis=1)  # > 0: the object spent the segment above its lowest point
+
+
 SHARED_FEATURES = {  # per segment, in units every task of a suite shares (metres, action units)
     "hand_object_distance": lambda seg, layout: _hand_object(seg, layout).mean(axis=1),
     "hand_object_min_distance": lambda seg, layout: _hand_object(seg, layout).min(axis=1),
+    # where the segment ends up: its sign matches the teacher on every paper target, yet it costs Meta-World (README)
+    "hand_object_final_distance": lambda seg, layout: _hand_object(seg, layout)[:, -1],
     "hand_speed": _hand_speed,
     "action_magnitude": lambda seg, layout: np.linalg.norm(seg.actions, axis=2).mean(axis=1),
     # progress over the segment (end minus start): they order Robomimic's demos, not Meta-World's data (README)
@@ -127,6 +138,9 @@ SHARED_FEATURES = {  # per segment, in units every task of a suite shares (metre
     # how far the object moved (net, and path length): no gain on either suite, not in the default (README)
     "object_displacement": _object_displacement,
     "object_path": _object_path,
+    # the object's height (mean; mean above the segment's lowest): no gain on Robomimic's lift (README)
+    "object_height": _object_height,
+    "object_raised": _object_raised,
 }
 
 

@@ -24,8 +24,9 @@ from pipeline.schema import Section
 
 Kind = Literal["oracle", "transfer", "baseline"]
 ActionFeature = Literal["magnitude", "smoothness", "autocorrelation", "spread"]
-SharedFeature = Literal["hand_object_distance", "hand_object_min_distance", "hand_speed", "action_magnitude",
-                        "hand_object_approach", "object_lift", "object_displacement", "object_path"]  # pipeline.labels.rank.SHARED_FEATURES
+SharedFeature = Literal["hand_object_distance", "hand_object_min_distance", "hand_object_final_distance", "hand_speed",
+                        "action_magnitude", "hand_object_approach", "object_lift", "object_displacement", "object_path",
+                        "object_height", "object_raised"]  # pipeline.labels.rank.SHARED_FEATURES
 
 
 class NoKnobsConfig(Section):
