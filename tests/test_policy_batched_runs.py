@@ -9,12 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import yaml
+from typer.testing import CliRunner
 
 from pipeline.artifacts import write_store
 from pipeline.collect.scripted import collect_scripted
 from pipeline.runners.policy import PolicyPaths, check_batchable, run, run_batched
 from pipeline.runners.policy_folder import read_policy
-from tests.conftest import tiny_config
+from tests.conftest import tiny_config, tiny_params
 
 SMALL = {"iql": {"hidden": [16, 16], "steps": 6, "eval_interval": 3, "batch_size": 8},
          "eval": {"curve_episodes": 1, "num_envs": 2, "episode_length": 20}}
@@ -81,3 +83,18 @@ def test_runs_that_cannot_share_a_model_are_refused(change, message, target, tmp
                          second.curves, second.seeds)
     with pytest.raises(ValueError, match=message):
         check_batchable([first, second])
+
+
+def test_pearl_policy_takes_repeated_rewards_and_outs(target, tmp_path, monkeypatch):
+    from stages.cli import app
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(tiny_params(**SMALL)))
+    args = ["policy", "--target", str(target), "--num-seeds", "2", "--params", "params.yaml",
+            "--rewards", "ground-truth", "--out", "data/policies/gt", "--rewards", "constant", "--out", "data/policies/control"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    for name, spec in (("gt", "ground-truth"), ("control", "constant")):
+        model, meta = read_policy(tmp_path / "data/policies" / name)
+        assert model.seeds == [0, 1] and meta["rewards"] == spec
+        assert (tmp_path / "reports/curves" / f"{name}.tsv").is_file()  # the default curve path per run
