@@ -426,67 +426,18 @@ stages:
         - reports/eval/${key}.json:
             cache: false
 
-  control:              # control@<target>: IQL on a constant reward (no preference information at all)
+  baselines:            # baselines@<target>: the table's two rows without preferences, trained as one IQL model (the
+                        # same store, seeds and params, so they always rerun together; each run's numbers are bit for
+                        # bit those it gets alone): the label-free control, IQL on a constant reward, and the
+                        # ground-truth reference, IQL on the task's own reward (a perfect reward model); then each evaluated
     matrix:
       target: ${targets}
     cmd: >-
-      pearl policy --target data/target/${item.target}.zarr --rewards constant --num-seeds ${control.seeds}
-      --out data/policies/control-${item.target} --curves reports/curves/control-${item.target}.tsv
+      pearl policy --target data/target/${item.target}.zarr --num-seeds ${control.seeds}
+      --rewards constant --out data/policies/control-${item.target} --curves reports/curves/control-${item.target}.tsv
+      --rewards ground-truth --out data/policies/ground-truth-${item.target} --curves reports/curves/ground-truth-${item.target}.tsv
       && pearl evaluate --policy data/policies/control-${item.target} --out reports/eval/control-${item.target}.json
       --video reports/videos/control-${item.target}.gif
-    deps:
-      - data/target/${item.target}.zarr
-      - stages/__init__.py
-      - stages/cli.py       # the `pearl` entry point: its start-up callback runs before every command
-      - stages/common.py
-      - pipeline/__init__.py
-      - pipeline/atomic.py
-      - pipeline/artifacts.py
-      - pipeline/config.py  # validates params.yaml, checking task names with pipeline/suites
-      - pipeline/schema.py
-      - pipeline/labels/__init__.py
-      - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
-      - pipeline/envs
-      - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
-      - stages/policy.py
-      - stages/evaluate.py
-      - pipeline/rl/updates.py
-      - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
-      - pipeline/runners/evaluate.py
-      - pipeline/runners/policy.py
-      - pipeline/runners/policy_folder.py
-      - pipeline/not_applicable.py
-      - pipeline/evaluate.py
-      - pipeline/env_workers.py  # evaluation's environment worker processes
-      - pipeline/rl/__init__.py
-      - pipeline/rl/iql.py
-      - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
-      - pipeline/rl/nets.py
-      - pipeline/video.py
-    params:
-      - seed
-      - device
-      - control
-      - iql
-      - eval
-      - video
-    outs:
-      - data/policies/control-${item.target}
-    metrics:
-      - reports/eval/control-${item.target}.json:
-          cache: false
-    plots:
-      - reports/curves/control-${item.target}.tsv:
-          cache: false
-          x: step
-          y: success_mean
-
-  ground-truth:         # ground-truth@<target>: IQL on the task's own reward, the table's reference (a perfect reward model)
-    matrix:
-      target: ${targets}
-    cmd: >-
-      pearl policy --target data/target/${item.target}.zarr --rewards ground-truth --num-seeds ${control.seeds}
-      --out data/policies/ground-truth-${item.target} --curves reports/curves/ground-truth-${item.target}.tsv
       && pearl evaluate --policy data/policies/ground-truth-${item.target} --out reports/eval/ground-truth-${item.target}.json
       --video reports/videos/ground-truth-${item.target}.gif
     deps:
@@ -521,16 +472,23 @@ stages:
     params:
       - seed
       - device
-      - control           # control.seeds: the reference trains as many seeds as the control
+      - control           # control.seeds: both runs' seeds
       - iql
       - eval
       - video
     outs:
+      - data/policies/control-${item.target}
       - data/policies/ground-truth-${item.target}
     metrics:
+      - reports/eval/control-${item.target}.json:
+          cache: false
       - reports/eval/ground-truth-${item.target}.json:
           cache: false
     plots:
+      - reports/curves/control-${item.target}.tsv:
+          cache: false
+          x: step
+          y: success_mean
       - reports/curves/ground-truth-${item.target}.tsv:
           cache: false
           x: step

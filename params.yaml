@@ -276,8 +276,8 @@ pt_semi:                # PT+Semi (SURF): pseudo-labels of confident unlabelled 
   lambda_semi: 1.0
   unlabeled_batch: 256
 
-control:                # control@<target>: IQL on a constant reward, the no-preference baseline
-  seeds: 5              # also the seeds of ground-truth@<target>, IQL on the task's own reward (the table's reference)
+control:                # baselines@<target>: IQL on a constant reward, the no-preference baseline
+  seeds: 5              # also the seeds of the ground-truth reference, IQL on the task's own reward, trained with it
 
 task_similarity:        # task similarity of every source x target pair (paper App. F.1, `pearl task-similarity`)
   max_transitions: 5000  # (s, a, s') transitions subsampled per task
@@ -304,7 +304,7 @@ task_similarity:        # task similarity of every source x target pair (paper A
 # <source>-<target>-<labels>-<reward> (IPL: -ipl); its stages are reward@, policy@ and
 # evaluate@<source>-<target>-column<i> (ipl@...-column<i>), DVC naming a matrix member by the
 # column's index. Cross-suite pairs (Meta-World x Robomimic) are no cell: their stages only write
-# "not applicable" records. The label-free control runs once per target as control@<target>.
+# "not applicable" records. The label-free control and the ground-truth reference run once per target as baselines@<target>.
 columns:                # IQL on a reward model's rewards
   - {labels: scripted, reward: pt, policy: iql, seeds: 5}    # PT (oracle labels)
   - {labels: similarity, reward: pt, policy: iql, seeds: 5}  # PT+Sim

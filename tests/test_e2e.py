@@ -78,7 +78,7 @@ def test_tiny_dvc_repro_end_to_end(repo_root, tmp_path):
     rpt_stages = {name for name, cmd in rewards.items() if "--model rpt" in cmd}
     assert rpt_stages and rpt_stages <= stale
     assert not {s for s in stale if s in rewards and s not in rpt_stages}
-    assert not {s for s in stale if s.startswith(("labels@", "source@", "target@", "control@", "ground-truth@"))}
+    assert not {s for s in stale if s.startswith(("labels@", "source@", "target@", "baselines@"))}
 
 
 def check_fingerprint(repo) -> None:
@@ -121,7 +121,7 @@ def test_changing_targets_on_the_command_line_trains_the_new_pairs_cells(repo_ro
 
     out = run(["dvc", "exp", "run", "-S", "targets=[door-close]"], repo)
     for stage in ("target@door-close", "labels@faucet-close-door-close-scripted", "reward@faucet-close-door-close-column0",
-                  "policy@faucet-close-door-close-column0", "evaluate@faucet-close-door-close-column0", "control@door-close"):
+                  "policy@faucet-close-door-close-column0", "evaluate@faucet-close-door-close-column0", "baselines@door-close"):
         assert f"Running stage '{stage}'" in out, stage
     assert "window-open" not in out
     metrics = json.loads((repo / "reports/eval/faucet-close-door-close-scripted-pt.json").read_text())

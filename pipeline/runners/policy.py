@@ -1,5 +1,6 @@
-"""policy@<run> (and control@<target>): IQL on the target dataset with one run's rewards, all seeds
-batched in one model, with a learning curve from periodic evaluation."""
+"""policy@<run> (and baselines@<target>): IQL on the target dataset with one run's rewards, all seeds
+batched in one model (or several runs' on one store, as one model), with a learning curve from
+periodic evaluation."""
 
 from __future__ import annotations
 
