@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -76,11 +77,9 @@ def test_a_split_model_keeps_each_members_weights(target):
 ])
 def test_runs_that_cannot_share_a_model_are_refused(change, message, target, tmp_path):
     first = paths(tmp_path, target, "ground-truth", "a")
-    second = paths(tmp_path, target, "constant", "b")
+    second = replace(paths(tmp_path, target, "constant", "b"), **change)
     if "out" in change:
-        first = PolicyPaths(first.target, first.rewards, change["out"], first.curves, first.seeds)
-    second = PolicyPaths(change.get("target", second.target), second.rewards, change.get("out", second.out),
-                         second.curves, second.seeds)
+        first = replace(first, out=change["out"])
     with pytest.raises(ValueError, match=message):
         check_batchable([first, second])
 

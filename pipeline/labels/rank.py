@@ -111,17 +111,21 @@ def _object_path(segments: Segments, layout: Layout) -> np.ndarray:
     return np.linalg.norm(np.diff(segments.observations[:, :, layout[1]], axis=1), axis=2).sum(axis=1)
 
 
+def _object_z(segments: Segments, layout: Layout) -> np.ndarray:
+    return segments.observations[:, :, layout[1]][:, :, 2]  # (K, H): the object's height at every step
+
+
 def _object_lift(segments: Segments, layout: Layout) -> np.ndarray:
-    height = segments.observations[:, :, layout[1]][:, :, 2]
+    height = _object_z(segments, layout)
     return height[:, -1] - height[:, 0]  # > 0: the object rose over the segment (pick-and-place progress)
 
 
 def _object_height(segments: Segments, layout: Layout) -> np.ndarray:
-    return segments.observations[:, :, layout[1]][:, :, 2].mean(axis=1)  # where the object is held, not how it moved
+    return _object_z(segments, layout).mean(axis=1)  # where the object is held, not how it moved
 
 
 def _object_raised(segments: Segments, layout: Layout) -> np.ndarray:
-    height = segments.observations[:, :, layout[1]][:, :, 2]
+    height = _object_z(segments, layout)
     return height.mean(axis=1) - height.min(axis=1)  # > 0: the object spent the segment above its lowest point
 
 
