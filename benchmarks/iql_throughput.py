@@ -1,7 +1,9 @@
 """IQL update throughput against this machine's GEMM rate, all in one process: seed-steps/s eager vs
 compiled (``iql.compile``) and 1 vs S batched seeds, in float32; the FLOPs of one seed-step counted from
 the layer shapes; the rate of the (batch x hidden) @ (hidden x hidden) GEMM, 256x256 at the params'
-sizes; and the fraction of that bound each variant reaches. Then the compiled S-seed step with
+sizes; and the fraction of that bound each variant reaches. Beside it, the same GEMM as one ``bmm``
+over 2 x S members' own operands (the twin critics' shape in the step), whose operands no longer stay
+in cache between calls as the lone pair's do, and the S-seed step's fraction of that rate. Then the compiled S-seed step with
 bfloat16 products (``iql.matmul_dtype: bfloat16``) against the same float32 bound and against the
 bfloat16 GEMM's rate, measured in the same rounds. And ``--runs`` runs of S seeds trained as one
 model (`pearl policy` with repeated --rewards/--out, bfloat16) against one run of S seeds: the gain
@@ -52,19 +54,24 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def gemm_gflops(m: int, k: int, n: int, device: str, seconds: float = 0.25, dtype: torch.dtype = torch.float32) -> float:
-    """``(m x k) @ (k x n)`` into a preallocated output, repeated for about ``seconds``."""
-    a, b = torch.randn(m, k, device=device, dtype=dtype), torch.randn(k, n, device=device, dtype=dtype)
-    out = torch.empty(m, n, device=device, dtype=dtype)
-    torch.mm(a, b, out=out)
+def gemm_gflops(m: int, k: int, n: int, device: str, seconds: float = 0.25, dtype: torch.dtype = torch.float32,
+                members: int = 1) -> float:
+    """``(m x k) @ (k x n)`` into a preallocated output, repeated for about ``seconds``. With
+    ``members`` > 1, one ``bmm`` over that many distinct operand pairs, as the batched step's GEMMs
+    meet them: its operands no longer all stay in a core's cache between calls, as the lone pair's do."""
+    shape = (members,) if members > 1 else ()
+    a, b = torch.randn(*shape, m, k, device=device, dtype=dtype), torch.randn(*shape, k, n, device=device, dtype=dtype)
+    out = torch.empty(*shape, m, n, device=device, dtype=dtype)
+    product = torch.bmm if members > 1 else torch.mm
+    product(a, b, out=out)
     _sync(device)
     reps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         for _ in range(20):
-            torch.mm(a, b, out=out)
+            product(a, b, out=out)
         reps += 20
         _sync(device)
-    return 2 * m * k * n * reps / (time.perf_counter() - start) / 1e9
+    return 2 * members * m * k * n * reps / (time.perf_counter() - start) / 1e9
 
 
 def mlp_flops(dims: list[int]) -> int:
@@ -186,15 +193,17 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
     batched_runs = f"compiled_{runs}_runs_x_{many}_bfloat16"  # runs x seeds members in one model
     if runs > 1:
         variants[batched_runs] = Variant(cfg, runs * seeds, True, device, "bfloat16")
-    gemm, gemm_bf16, rates, fractions = [], [], {k: [] for k in variants}, {k: [] for k in variants}
-    fraction_bf16 = []
+    gemm, gemm_bf16, gemm_members, rates, fractions = [], [], [], {k: [] for k in variants}, {k: [] for k in variants}
+    fraction_bf16, fraction_members = [], []
     for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
         gemm.append(gemm_gflops(*gemm_shape, device))
         gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16))
+        gemm_members.append(gemm_gflops(*gemm_shape, device, members=2 * seeds))  # the twin critics' bmm
         for name, v in variants.items():
             rates[name].append(v.seeds * steps / v.time(steps))
             fractions[name].append(rates[name][-1] * flops / 1e9 / gemm[-1])
         fraction_bf16.append(rates[bf16][-1] * flops / 1e9 / gemm_bf16[-1])
+        fraction_members.append(rates[f"compiled_{many}"][-1] * flops / 1e9 / gemm_members[-1])
     median = lambda xs: statistics.median(xs)  # noqa: E731
     seed_steps = {k: median(v) for k, v in rates.items()}
     fraction = {k: median(v) for k, v in fractions.items()}
@@ -214,6 +223,10 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         f"gemm_fraction_{many}": fraction[f"compiled_{many}"],
         "compile_speedup_1_seed": median([c / e for c, e in zip(rates["compiled_1_seed"], rates["eager_1_seed"])]),
         f"compile_speedup_{many}": median([c / e for c, e in zip(rates[f"compiled_{many}"], rates[f"eager_{many}"])]),
+        # the bound above is one operand pair hot in cache; the step's GEMMs run over 2 x seeds members'
+        # own matrices (the twin critics), which is the rate that step can reach in its GEMMs
+        f"gemm_gflops_bmm_{2 * seeds}_members": median(gemm_members),
+        f"gemm_fraction_{many}_of_bmm_{2 * seeds}_members": median(fraction_members),
         f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
         # bfloat16 products: the float32 fraction above (gemm_fraction[bf16]) can pass 1; this one is
         # against the bfloat16 GEMM's own rate, the bound that step can reach
