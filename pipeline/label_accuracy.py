@@ -40,13 +40,16 @@ class HarnessPlan:
 
 
 def recipe_config(params: dict[str, Any], recipe: str, seed: int, plan: HarnessPlan) -> Config:
-    """The params with this seed, recipe, the plan's tasks and methods (validated)."""
+    """The params with this seed, recipe, the plan's tasks and methods (validated). Per-target label
+    counts (``labels.num_labels_by_target``, e.g. the paper's 500 for lift-mh) are kept for the
+    plan's targets: the others' would name tasks that are no longer targets."""
     data = json.loads(json.dumps(params))
     data["seed"] = seed
     data["sources"] = sorted({s for s, _ in plan.pairs})
     data["targets"] = sorted({t for _, t in plan.pairs})
     data["labels"]["methods"] = list(plan.methods)
-    data["labels"]["num_labels_by_target"] = {}
+    counts = data["labels"]["num_labels_by_target"]
+    data["labels"]["num_labels_by_target"] = {t: n for t, n in counts.items() if t in data["targets"]}
     if recipe in ("scripted", "curriculum"):
         data["target"]["collector"] = recipe
     data.update(runs={}, ipl_runs={}, columns=[], ipl_columns=[])  # labels only: no table cells

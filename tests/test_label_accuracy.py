@@ -49,3 +49,16 @@ def test_rows_name_the_data_their_suite_collected():
     assert data_name("window-open", "curriculum", cfg) == "curriculum"
     assert data_name("lift-mh", "curriculum", cfg) == "robomimic-scripted-mh"
     assert data_name("window-open", "pebble", cfg) == "pebble"
+
+
+def test_harness_keeps_per_target_label_counts_of_its_targets(tmp_path):
+    """The paper's per-target counts apply to the plan's targets; those of other targets are dropped
+    (they would fail validation: not a target of the plan)."""
+    from pipeline.label_accuracy import HarnessPlan, recipe_config
+
+    params = tiny_params(labels={"num_labels": 12, "num_labels_by_target": {"window-open": 20}})
+    plan = HarnessPlan((("faucet-close", "window-open"), ("button-press", "door-close")), ("cpa",), (0,), ("scripted",), {}, tmp_path)
+    cfg = recipe_config(params, "scripted", 0, plan)
+    assert cfg.labels.count_for("window-open") == 20 and cfg.labels.count_for("door-close") == 12
+    only_door = HarnessPlan((("button-press", "door-close"),), ("cpa",), (0,), ("scripted",), {}, tmp_path)
+    assert recipe_config(params, "scripted", 0, only_door).labels.num_labels_by_target == {}
