@@ -223,8 +223,8 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         f"gemm_fraction_{many}": fraction[f"compiled_{many}"],
         "compile_speedup_1_seed": median([c / e for c, e in zip(rates["compiled_1_seed"], rates["eager_1_seed"])]),
         f"compile_speedup_{many}": median([c / e for c, e in zip(rates[f"compiled_{many}"], rates[f"eager_{many}"])]),
-        # the bound above is one operand pair hot in cache; the step's GEMMs run over 2 x seeds members'
-        # own matrices (the twin critics), which is the rate that step can reach in its GEMMs
+        # the bound above is one operand pair hot in cache; this second reference times the step's own
+        # GEMM shape, 2 x seeds members' matrices (the twin critics) in one bmm
         f"gemm_gflops_bmm_{2 * seeds}_members": median(gemm_members),
         f"gemm_fraction_{many}_of_bmm_{2 * seeds}_members": median(fraction_members),
         f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
