@@ -5,9 +5,11 @@ sizes; and the fraction of that bound each variant reaches. Beside it, the same 
 over 2 x S members' own operands (the twin critics' shape in the step), whose operands no longer stay
 in cache between calls as the lone pair's do, and the S-seed step's fraction of that rate. Then the compiled S-seed step with
 bfloat16 products (``iql.matmul_dtype: bfloat16``) against the same float32 bound and against the
-bfloat16 GEMM's rate, measured in the same rounds. And ``--runs`` runs of S seeds trained as one
-model (`pearl policy` with repeated --rewards/--out, bfloat16) against one run of S seeds: the gain
-per seed-step from batching runs. Writes reports/benchmarks/iql_throughput.json.
+bfloat16 GEMM's rate, measured in the same rounds, where the device runs bfloat16 natively (elsewhere
+only the emulated GEMM's rate is recorded, and ``bfloat16_native`` is false). And ``--runs`` runs of S
+seeds trained as one model (`pearl policy` with repeated --rewards/--out, in the dtype that
+``iql.matmul_dtype: auto`` picks) against one run of S seeds: the gain per seed-step from batching
+runs. Writes reports/benchmarks/iql_throughput.json.
 
 Usage: python benchmarks/iql_throughput.py [--seeds 5] [--runs 2] [--steps 30] [--rounds 5] [--threads 1]
                                            [--profile/--no-profile] [--stage-steps 0]
@@ -38,6 +40,7 @@ import yaml
 
 from pipeline.config import IQLConfig, load_config, resolve_device
 from pipeline.rl.iql import BatchedIQL, OfflineData, train_iql
+from pipeline.rl.nets import native_bfloat16, resolve_matmul_dtype
 
 TARGET = Path("data/target/window-open.zarr")
 OBS_DIM, ACTION_DIM, DATASET_SIZE = 39, 4, 12_500  # Meta-World's shapes, the quick target store's size
@@ -188,22 +191,29 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
     many = f"{seeds}_seeds"
     variants = {f"{kind}_{n}_seed{'s' if n > 1 else ''}": Variant(cfg, n, kind == "compiled", device)
                 for n in (1, seeds) for kind in ("eager", "compiled")}
+    # emulated bfloat16 (no AVX512-BF16 or AMX) runs ~20x slower and says nothing: timed only where native,
+    # and the run batching then in the float32 that iql.matmul_dtype: auto runs there
+    native = native_bfloat16(device)
+    fast = resolve_matmul_dtype("auto", device)
     bf16 = f"compiled_{many}_bfloat16"
-    variants[bf16] = Variant(cfg, seeds, True, device, "bfloat16")
-    batched_runs = f"compiled_{runs}_runs_x_{many}_bfloat16"  # runs x seeds members in one model
+    if native:
+        variants[bf16] = Variant(cfg, seeds, True, device, "bfloat16")
+    batched_runs = f"compiled_{runs}_runs_x_{many}_{fast}"  # runs x seeds members in one model
     if runs > 1:
-        variants[batched_runs] = Variant(cfg, runs * seeds, True, device, "bfloat16")
+        variants[batched_runs] = Variant(cfg, runs * seeds, True, device, fast)
     gemm, gemm_bf16, gemm_members, rates, fractions = [], [], [], {k: [] for k in variants}, {k: [] for k in variants}
     fraction_bf16, fraction_members = [], []
     for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
         gemm.append(gemm_gflops(*gemm_shape, device))
-        gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16))
+        gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16, seconds=0.25 if native else 0.05))
         gemm_members.append(gemm_gflops(*gemm_shape, device, members=2 * seeds))  # the twin critics' bmm
         for name, v in variants.items():
             rates[name].append(v.seeds * steps / v.time(steps))
             fractions[name].append(rates[name][-1] * flops / 1e9 / gemm[-1])
-        fraction_bf16.append(rates[bf16][-1] * flops / 1e9 / gemm_bf16[-1])
+        if native:
+            fraction_bf16.append(rates[bf16][-1] * flops / 1e9 / gemm_bf16[-1])
         fraction_members.append(rates[f"compiled_{many}"][-1] * flops / 1e9 / gemm_members[-1])
+    same_dtype = bf16 if native else f"compiled_{many}"  # the run batching's baseline: one run, same dtype
     median = lambda xs: statistics.median(xs)  # noqa: E731
     seed_steps = {k: median(v) for k, v in rates.items()}
     fraction = {k: median(v) for k, v in fractions.items()}
@@ -230,11 +240,13 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
         # bfloat16 products: the float32 fraction above (gemm_fraction[bf16]) can pass 1; this one is
         # against the bfloat16 GEMM's own rate, the bound that step can reach
+        "bfloat16_native": native,
         "gemm_gflops_bfloat16": median(gemm_bf16),
-        f"gemm_fraction_{many}_bfloat16_of_bfloat16_gemm": median(fraction_bf16),
-        f"bfloat16_speedup_compiled_{many}": median([b / a for a, b in zip(rates[f"compiled_{many}"], rates[bf16])]),
+        **({f"gemm_fraction_{many}_bfloat16_of_bfloat16_gemm": median(fraction_bf16),
+            f"bfloat16_speedup_compiled_{many}": median([b / a for a, b in zip(rates[f"compiled_{many}"], rates[bf16])])}
+           if native else {}),
         # per seed-step: > 1 where runs batched into one model beat one run's model (a GPU's idle width)
-        **({f"run_batching_speedup_{runs}_runs_x_{many}_bfloat16": median([b / a for a, b in zip(rates[bf16], rates[batched_runs])])}
+        **({f"run_batching_speedup_{runs}_runs_x_{many}_{fast}": median([b / a for a, b in zip(rates[same_dtype], rates[batched_runs])])}
            if runs > 1 else {}),
         "first_step_s": {k: v.first_step_s for k, v in variants.items()},  # the compiled ones compile there
     }

@@ -329,8 +329,10 @@ class IQLConfig(Section):
                                               "true) at this quantile of its steps before the return-range scaling; null = no cap")
     threads: int = Field(ge=0, le=256, description="torch CPU threads; 0 = torch's default. 1 avoids OpenMP spin-waits on a shared CPU (measured 20x faster on 2 busy cores)")
     compile: bool = Field(description="torch.compile the update step (inductor; CUDA graphs on CUDA); false = eager, no compile time")
-    matmul_dtype: Literal["float32", "bfloat16"] = Field(description="dtype of the networks' matrix products but the output "
-                                                         "layer's (mixed precision); parameters, optimiser and losses stay float32")
+    matmul_dtype: Literal["float32", "bfloat16", "auto"] = Field(
+        description="dtype of the networks' matrix products but the output layer's (mixed precision); parameters, optimiser "
+                    "and losses stay float32. auto: bfloat16 where the device runs it natively (CUDA with bfloat16, a CPU "
+                    "with AVX512-BF16 or AMX), float32 elsewhere, where emulated bfloat16 runs ~20x slower")
     robomimic: IQLSuiteOverride = Field(description="applied for Robomimic targets (paper: 0.5, 0.1)")
 
     def for_task(self, task: str) -> "IQLConfig":

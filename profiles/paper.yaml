@@ -37,7 +37,7 @@ iql:
   steps: 1000000        # gradient steps, as PT's train_offline.py
   reward_models: per_seed  # PT's train_offline.py: each run's IQL on its own reward model
   eval_interval: 5000   # as PT's train_offline.py
-  matmul_dtype: float32 # the paper's IQL in float32 (quick: bfloat16 products)
+  matmul_dtype: float32 # the paper's IQL in float32 (quick: auto, bfloat16 where native)
 
 ipl:                    # the IPL repo's configs/metaworld/ipl_iql.yaml
   hidden: [256, 256, 256]  # IPL network_kwargs.hidden_layers

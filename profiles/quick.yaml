@@ -192,10 +192,12 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
                         # 2-core VM (114 vs 79), 1.98x on another (193.5 vs 97.8; benchmarks/iql_processes.py); use 1
                         # when other jobs share the cores
   compile: true         # torch.compile the update step (inductor on CPU, CUDA graphs on CUDA); false = eager
-  matmul_dtype: bfloat16 # mixed precision: every layer's product but the output layer's in bfloat16 (parameters,
-                        # Adam and losses float32). On this 2-core AVX512-BF16 CPU the compiled 5-seed step ran 2.2x
-                        # faster; quick store, 5 seeds x 8000 steps, 5 x 50 episodes: ground truth 58.0% (float32
-                        # 58.8), PT 93.6% (92.8). benchmarks/iql_throughput.py; README: Results
+  matmul_dtype: auto     # bfloat16 products (every layer's but the output layer's; parameters, Adam and losses float32)
+                        # where the device runs them natively (CUDA; a CPU with AVX512-BF16 or AMX), float32 elsewhere. On a
+                        # 2-core AVX512-BF16 CPU the compiled 5-seed step ran 2.2x faster in bfloat16 (quick store, 5 seeds
+                        # x 8000 steps, 5 x 50 episodes: ground truth 58.0%, float32 58.8; PT 93.6%, 92.8); on a 2-core
+                        # AVX2 CPU (no native bfloat16) it ran 22x slower (3.6 vs 78 seed-steps/s, 1 thread), hence auto.
+                        # train.json records the dtype run. benchmarks/iql_throughput.py; README: Results
   robomimic: {temperature: 0.5, dropout: 0.1}  # per-suite override for Robomimic targets (paper Table 4)
 
 ipl:                    # ipl@<run>: Inverse Preference Learning, IQL variant (no reward model); all seeds batched

@@ -113,6 +113,27 @@ def test_bfloat16_on_a_cpu_without_native_support_warns(monkeypatch):
         BatchedIQL(iql(hidden=[8], matmul_dtype="bfloat16"), [0], 39, 4)
 
 
+@pytest.mark.parametrize("native", [False, True])
+def test_auto_matmul_dtype_runs_bfloat16_only_where_native(monkeypatch, native):
+    """``matmul_dtype: auto`` resolves on the device (emulated bfloat16 ran 22x slower on an AVX2 CPU),
+    the model keeps the dtype it ran, and its checkpoint rebuilds that same arithmetic elsewhere."""
+    import pipeline.rl.iql as iql_module
+    import pipeline.rl.nets as nets_module
+
+    for module in (iql_module, nets_module):
+        monkeypatch.setattr(module, "native_bfloat16", lambda device: native)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # auto never asks for emulated bfloat16
+        model = BatchedIQL(iql(hidden=[8], matmul_dtype="auto"), [0], 39, 4)
+    want = "bfloat16" if native else "float32"
+    assert model.cfg.matmul_dtype == want
+    assert model.critic.layers[0].compute_dtype == (torch.bfloat16 if native else None)
+    monkeypatch.setattr(iql_module, "native_bfloat16", lambda device: True)  # no warning on rebuild
+    monkeypatch.setattr(nets_module, "native_bfloat16", lambda device: not native)  # another machine
+    ckpt = checkpoint(model, {"obs_dim": 39, "action_dim": 4})
+    assert load_policy(ckpt).cfg.matmul_dtype == want
+
+
 def test_initialisation_depends_only_on_the_seed():
     a, b = EnsembleMLP(2, 2, 5, (7,), 3), EnsembleMLP(1, 2, 5, (7,), 3)
     a.initialise(seed_generators([4, 9], salt=1))

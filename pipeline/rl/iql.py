@@ -34,7 +34,7 @@ from torch.func import functional_call, grad_and_value
 from tqdm import tqdm
 
 from pipeline.config import IQLConfig
-from pipeline.rl.nets import EnsembleMLP, native_bfloat16, repeat_members, seed_generators
+from pipeline.rl.nets import EnsembleMLP, native_bfloat16, repeat_members, resolve_matmul_dtype, seed_generators
 from pipeline.rl.updates import advantage_weights, awr_actor_loss, expectile_loss, polyak_update, q_loss, td_target
 from pipeline.scaling import return_range_scale
 
@@ -146,13 +146,15 @@ class BatchedIQL(nn.Module):
 
     def __init__(self, cfg: IQLConfig, seeds: Sequence[int], obs_dim: int, action_dim: int, device: str = "cpu"):
         super().__init__()
+        # cfg keeps the dtype actually run (auto resolved), so that a checkpoint rebuilds the same arithmetic
+        cfg = cfg.model_copy(update={"matmul_dtype": resolve_matmul_dtype(cfg.matmul_dtype, device)})
         self.cfg, self.seeds, self.device = cfg, [int(s) for s in seeds], device
         n = len(self.seeds)
         dtype = None if cfg.matmul_dtype == "float32" else getattr(torch, cfg.matmul_dtype)  # None: plain float32
         if dtype is not None and not native_bfloat16(device):
             warnings.warn(f"iql.matmul_dtype: {cfg.matmul_dtype} on a {device} without native bfloat16 products "
-                          "(AVX512-BF16 or AMX): they are emulated and may run slower than float32; set "
-                          "iql.matmul_dtype: float32", stacklevel=2)
+                          "(AVX512-BF16 or AMX): they are emulated, ~20x slower than float32 on an AVX2 CPU; set "
+                          "iql.matmul_dtype: auto or float32", stacklevel=2)
         self.actor = EnsembleMLP(n, 1, obs_dim, cfg.hidden, action_dim, cfg.dropout, compute_dtype=dtype)
         self.log_std = nn.Parameter(torch.zeros(n, 1, action_dim))
         self.critic = EnsembleMLP(n, 2, obs_dim + action_dim, cfg.hidden, 1, compute_dtype=dtype)

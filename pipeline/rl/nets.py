@@ -91,11 +91,18 @@ class EnsembleMLP(nn.Module):
 
 
 def native_bfloat16(device: str | torch.device) -> bool:
-    """Whether bfloat16 products run natively (CUDA; a CPU with AVX512-BF16 or AMX, through oneDNN):
-    elsewhere they are emulated and can run slower than float32."""
+    """Whether bfloat16 products run natively (a CUDA GPU with bfloat16 units; a CPU with AVX512-BF16
+    or AMX, through oneDNN): elsewhere they are emulated, ~20x slower than float32 on an AVX2 CPU."""
     if torch.device(device).type == "cuda":
-        return True
+        return torch.cuda.is_bf16_supported(including_emulation=False)
     return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def resolve_matmul_dtype(matmul_dtype: str, device: str | torch.device) -> str:
+    """``iql.matmul_dtype`` as run on ``device``: ``auto`` is bfloat16 where it is native, else float32."""
+    if matmul_dtype != "auto":
+        return matmul_dtype
+    return "bfloat16" if native_bfloat16(device) else "float32"
 
 
 def repeat_members(x: torch.Tensor, copies: int) -> torch.Tensor:

@@ -95,6 +95,7 @@ def save_run(model: BatchedIQL, meta: dict, curve: list[dict], steps: int, out: 
     timings record); return the summary line."""
     seeds = model.seeds
     summary = {"run": out.name, "seeds": seeds, "steps": steps,  # no clock, no host: a DVC out
+               "matmul_dtype": model.cfg.matmul_dtype,  # as run: iql.matmul_dtype auto resolves per device
                "final_curve_success": curve[-1]["success"] if curve else None, **meta}
     save_policy(out, checkpoint(model, meta), summary)
     tsv, js = write_curve(curve, seeds, curves)
