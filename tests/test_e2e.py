@@ -18,8 +18,11 @@ from tests.test_dvc_foundation import copy_repo, run
 FINGERPRINT = Path(__file__).parent / "data" / "tiny_repro_fingerprint.json"
 
 
-def tiny_profile(path) -> None:
-    """Shrink every budget of the quick profile; the DAG and the methods stay the same."""
+def tiny_profile(path, compile_iql: bool = True) -> None:
+    """Shrink every budget of the quick profile; the DAG and the methods stay the same.
+    ``compile_iql=False`` trains IQL eagerly: for the tests of queues and clusters, where each of
+    up to ~12 IQL stages would otherwise compile its 20-step training (5-25 s each on a 2-core machine);
+    the compiled step stays covered here and in tests/test_iql_compile.py."""
     p = yaml.safe_load(path.read_text())
     p["source"]["segment_length"] = 20
     p["target"].update(episode_length=60, segment_length=20, num_segments=40)
@@ -29,7 +32,7 @@ def tiny_profile(path) -> None:
         p["labels"][method].update(anchor_episodes=2, rollout_length=60)
     p["labels"]["num_labels"] = 12
     p["pt"].update(embed_dim=16, pref_attn_dim=16, epochs=2, threads=1)
-    p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32, threads=1)
+    p["iql"].update(hidden=[32, 32], steps=20, eval_interval=10, batch_size=32, threads=1, compile=compile_iql)
     p["eval"].update(episodes=2, curve_episodes=1, num_envs=2, episode_length=60)
     p["video"]["enabled"] = False
     for column in p["columns"]:

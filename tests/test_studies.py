@@ -78,7 +78,7 @@ def test_queue_a_study_then_report_show_and_diff_it(repo_root, tmp_path, monkeyp
     for var, value in (("GIT_AUTHOR_NAME", "t"), ("GIT_AUTHOR_EMAIL", "t@t"), ("GIT_COMMITTER_NAME", "t"), ("GIT_COMMITTER_EMAIL", "t@t")):
         monkeypatch.setenv(var, value)
     repo = copy_repo(repo_root, tmp_path / "repo")
-    tiny_profile(repo / "params.yaml")
+    tiny_profile(repo / "params.yaml", compile_iql=False)
     run(["git", "commit", "-qam", "tiny profile"], repo)
 
     run(["pearl", "study", "queue", "cost-function", "--start", "--jobs", "1"], repo)

@@ -145,7 +145,7 @@ def test_through_a_shared_git_remote_and_a_dvc_remote(tmp_path):
 
 def tiny_repo(repo_root: Path, path: Path) -> Path:
     repo = copy_repo(repo_root, path)
-    tiny_profile(repo / "params.yaml")
+    tiny_profile(repo / "params.yaml", compile_iql=False)
     sh(["git", *GIT_ID, "commit", "-qam", "tiny profile"], repo)
     return repo
 
