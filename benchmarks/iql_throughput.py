@@ -40,7 +40,7 @@ import yaml
 
 from pipeline.config import IQLConfig, load_config, resolve_device
 from pipeline.rl.iql import BatchedIQL, OfflineData, train_iql
-from pipeline.rl.nets import native_bfloat16, resolve_matmul_dtype
+from pipeline.rl.nets import resolve_matmul_dtype
 
 TARGET = Path("data/target/window-open.zarr")
 OBS_DIM, ACTION_DIM, DATASET_SIZE = 39, 4, 12_500  # Meta-World's shapes, the quick target store's size
@@ -193,8 +193,8 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
                 for n in (1, seeds) for kind in ("eager", "compiled")}
     # emulated bfloat16 (no AVX512-BF16 or AMX) runs ~20x slower and says nothing: timed only where native,
     # and the run batching then in the float32 that iql.matmul_dtype: auto runs there
-    native = native_bfloat16(device)
     fast = resolve_matmul_dtype("auto", device)
+    native = fast == "bfloat16"
     bf16 = f"compiled_{many}_bfloat16"
     if native:
         variants[bf16] = Variant(cfg, seeds, True, device, "bfloat16")
@@ -205,7 +205,7 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
     fraction_bf16, fraction_members = [], []
     for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
         gemm.append(gemm_gflops(*gemm_shape, device))
-        gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16, seconds=0.25 if native else 0.05))
+        gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16))
         gemm_members.append(gemm_gflops(*gemm_shape, device, members=2 * seeds))  # the twin critics' bmm
         for name, v in variants.items():
             rates[name].append(v.seeds * steps / v.time(steps))

@@ -21,7 +21,7 @@ FINGERPRINT = Path(__file__).parent / "data" / "tiny_repro_fingerprint.json"
 def tiny_profile(path, compile_iql: bool = True) -> None:
     """Shrink every budget of the quick profile; the DAG and the methods stay the same.
     ``compile_iql=False`` trains IQL eagerly: for the tests of queues and clusters, where each of
-    up to ~12 IQL stages would otherwise compile its 20-step training (5-25 s each on a 2-core machine);
+    up to ~12 IQL stages would otherwise compile its 20-step training (measured under load: 5-12 s warm, up to ~56 s cold);
     the compiled step stays covered here and in tests/test_iql_compile.py."""
     p = yaml.safe_load(path.read_text())
     p["source"]["segment_length"] = 20
