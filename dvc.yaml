@@ -287,6 +287,7 @@ stages:
       - pipeline/rl/iql.py
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/rl/nets.py
+      - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
     params:
       - seed
       - device
@@ -333,6 +334,7 @@ stages:
         - pipeline/rl/iql.py
         - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
         - pipeline/rl/nets.py
+        - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
       params:
         - seed
         - device
@@ -468,6 +470,7 @@ stages:
       - pipeline/rl/iql.py
       - pipeline/scaling.py  # the reward-scaling rule (relabelling and ground truth)
       - pipeline/rl/nets.py
+      - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
       - pipeline/video.py
     params:
       - seed
@@ -535,6 +538,7 @@ stages:
       - pipeline/rl/ipl.py
       - pipeline/rl/iql.py
       - pipeline/rl/nets.py
+      - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
       - pipeline/video.py
     params:
       - seed
@@ -592,6 +596,7 @@ stages:
         - pipeline/rl/ipl.py
         - pipeline/rl/iql.py
         - pipeline/rl/nets.py
+        - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
         - pipeline/video.py
       params:
         - seed

@@ -32,7 +32,9 @@ def _worker(seeds: int, threads: int, steps: int, rounds: int, params: str, barr
     import torch
 
     from iql_throughput import Variant, benchmark_config  # benchmarks/ is sys.path[0], in spawned children too
+    from pipeline.malloc import retain_freed_memory
 
+    retain_freed_memory()  # as the policy stage
     torch.set_num_threads(threads)
     variant = Variant(benchmark_config(params), seeds, compiled=True, device="cpu")
     times = []

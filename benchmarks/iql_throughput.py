@@ -12,7 +12,11 @@ seeds trained as one model (`pearl policy` with repeated --rewards/--out, in the
 runs. Writes reports/benchmarks/iql_throughput.json.
 
 Usage: python benchmarks/iql_throughput.py [--seeds 5] [--runs 2] [--steps 30] [--rounds 5] [--threads 1]
-                                           [--profile/--no-profile] [--stage-steps 0]
+                                           [--profile/--no-profile] [--stage-steps 0] [--retain/--default-malloc]
+
+Like the policy stage, it first keeps freed memory for reuse (pipeline/malloc.py; ``--default-malloc``
+times glibc's default instead, which page-faults every step's activations in again:
+benchmarks/malloc_retain.py measures the difference).
 
 On a shared machine absolute rates move with the load, so each of ``rounds`` rounds times the GEMM
 and every variant back to back, and each figure is the median over rounds (a fraction is taken
@@ -39,6 +43,7 @@ import typer
 import yaml
 
 from pipeline.config import IQLConfig, load_config, resolve_device
+from pipeline.malloc import retain_freed_memory
 from pipeline.rl.iql import BatchedIQL, OfflineData, train_iql
 from pipeline.rl.nets import resolve_matmul_dtype
 
@@ -181,8 +186,10 @@ def stage_peak_memory(seeds: int, steps: int) -> dict:
 
 
 def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, threads: int = 1, profile: bool = True, stage_steps: int = 0,
-         device: str = "auto", params: Path = Path("params.yaml"), out: Path = Path("reports/benchmarks/iql_throughput.json")) -> None:
+         device: str = "auto", params: Path = Path("params.yaml"), out: Path = Path("reports/benchmarks/iql_throughput.json"),
+         retain: bool = typer.Option(True, "--retain/--default-malloc", help="the policy stage's allocator setting (pipeline/malloc.py)")) -> None:
     device = resolve_device(device)
+    retained = retain and retain_freed_memory()
     if threads:
         torch.set_num_threads(threads)
     cfg = benchmark_config(params)
@@ -221,6 +228,7 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         "device": device if device == "cpu" else torch.cuda.get_device_name(),
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
+        "retain_freed_memory": retained,
         "rounds": rounds, "steps_per_round": steps,
         "batch_size": cfg.batch_size, "hidden": list(cfg.hidden),
         "flops_per_seed_step": flops,

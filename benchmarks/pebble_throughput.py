@@ -1,7 +1,7 @@
 """PEBBLE throughput on this machine: env steps/s, SAC updates/s, and the SAC update's arithmetic
 rate against raw matmul throughput measured in the same process with the same thread count.
 
-    .venv/bin/python benchmarks/pebble_throughput.py [--threads 1] [--batch 512] [--updates 100]
+    .venv/bin/python benchmarks/pebble_throughput.py [--threads 1] [--batch 512] [--updates 100] [--params params.yaml]
 
 Writes reports/benchmarks/pebble_throughput.json. A SAC update (3x256 actor and twin critics) is
 ~2.3 GFLOP at batch 512, but it is ~20 small GEMMs plus ~100 elementwise/optimizer kernels, each
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.config import SACConfig
+from pipeline.config import SACConfig, load_config
 from pipeline.envs.metaworld import MetaWorldEnv
 from pipeline.rl.sac import SAC, Batch
 
@@ -65,9 +65,10 @@ def env_steps_per_s(steps: int) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def sac_updates_per_s(batch: int, updates: int) -> float:
+def sac_updates_per_s(sac: SACConfig, batch: int, updates: int) -> float:
+    """The params' SAC (``sac``) at minibatch ``batch``, on random transitions."""
     torch.manual_seed(0)
-    agent = SAC(OBS_DIM, ACTION_DIM, SACConfig(batch_size=batch))
+    agent = SAC(OBS_DIM, ACTION_DIM, sac.model_copy(update={"batch_size": batch}))
     data = Batch(torch.randn(batch, OBS_DIM), torch.rand(batch, ACTION_DIM) * 2 - 1, torch.randn(batch, 1),
                  torch.randn(batch, OBS_DIM), torch.ones(batch, 1))
     return 1.0 / timed(lambda: agent.update(data), updates)
@@ -79,13 +80,15 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=512)
     parser.add_argument("--updates", type=int, default=100)
     parser.add_argument("--env-steps", type=int, default=3000)
+    parser.add_argument("--params", type=Path, default=Path("params.yaml"), help="its `sac` section is the agent timed")
     parser.add_argument("--out", type=Path, default=Path("reports/benchmarks/pebble_throughput.json"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
     env_rate = env_steps_per_s(args.env_steps)
-    update_rate = sac_updates_per_s(args.batch, args.updates)
-    flops = sac_update_flops(args.batch, 256, 3)
+    sac = load_config(args.params).sac
+    update_rate = sac_updates_per_s(sac, args.batch, args.updates)
+    flops = sac_update_flops(args.batch, sac.hidden_dim, sac.hidden_depth)
     layer_gemm = matmul_gflops(args.batch, 256, 256, 500)  # one hidden layer of the update
     big_gemm = matmul_gflops(2048, 2048, 2048, 5)  # the machine's dense peak, roughly
     sac_gflops = flops * update_rate / 1e9

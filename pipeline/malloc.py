@@ -1,5 +1,7 @@
-"""glibc malloc tuning for stages that cycle through large tensors (the reward stage's attention
-maps: ~150 MB per tensor at the quick shapes, allocated and freed several times per step).
+"""glibc malloc tuning for stages that cycle through large tensors: the reward stage's attention
+maps (~150 MB per tensor at the quick shapes, allocated and freed several times per step), and the
+activations that every IQL, IPL and SAC update allocates and frees again (1-3 MB each at batch 256 x
+256 units x 5-10 members; the policy and IPL stages call it too).
 
 glibc serves every block over its mmap threshold (at most 32 MB) with a fresh ``mmap`` and returns
 it with ``munmap`` on free, so each step page-faults its large tensors in again: measured on a
@@ -7,7 +9,9 @@ it with ``munmap`` on free, so each step page-faults its large tensors in again:
 freed memory for reuse (``M_MMAP_MAX = 0``, trimming only past 2 GB free), together with the
 attention changes of pipeline/reward/transformer.py, took the same run to 44.5 s (4.1 s system
 time), at the cost of the process keeping its peak heap until it exits. The numbers a stage
-computes do not change. PyTorch's CPU tuning guide recommends a caching allocator (jemalloc,
+computes do not change (benchmarks/malloc_retain.py hashes IQL's trained tensors under both). On
+the compiled 5-seed IQL update it measured 1.15-1.23x more seed-steps/s (1 thread, a 2-core AVX2
+EPYC VM, beside other jobs). PyTorch's CPU tuning guide recommends a caching allocator (jemalloc,
 tcmalloc) for the same reason; this needs none installed.
 """
 

@@ -257,3 +257,39 @@ def test_capped_rewards_come_from_raw_and_share_the_return_range_rule(tiny_data,
     assert np.isclose(meta["reward_scale"][0], 2 * meta["reward_scale"][1], rtol=1e-5)
     assert np.isclose(gt[0], gt[0].max()).mean() >= 0.5 - 1 / n  # the upper half of the steps sit at the cap
     assert n == gt.shape[1] and not np.allclose(gt, resolve_rewards("ground-truth", tiny_data, [0, 1], iql())[0])
+
+
+_TRAIN_AND_HASH = """
+import hashlib, sys, torch
+from pipeline.malloc import retain_freed_memory
+from pipeline.rl.iql import BatchedIQL, OfflineData, train_iql
+from tests.conftest import tiny_config
+torch.set_num_threads(1)
+if sys.argv[1] == "retain":
+    assert retain_freed_memory()
+g = torch.Generator().manual_seed(0)
+n, obs, act = 2000, 39, 4
+data = OfflineData(torch.rand(n, obs, generator=g), torch.rand(n, act, generator=g) * 2 - 1, torch.rand(n, obs, generator=g),
+                   torch.ones(n), torch.rand(3, n, generator=g))
+cfg = tiny_config(iql={"hidden": [256, 256], "batch_size": 256}).iql
+model = BatchedIQL(cfg, [0, 1, 2], obs, act)
+train_iql(model, data, 5, progress=False)
+h = hashlib.sha256()
+for _, t in sorted(model.state_dict().items()):
+    h.update(t.detach().numpy().tobytes())
+print(h.hexdigest())
+"""
+
+
+def test_keeping_freed_memory_does_not_change_what_iql_trains(repo_root):
+    """The training stages' allocator setting (pipeline/malloc.py) is process-wide, so each side
+    trains in its own process: the same seeds must give the same bits with and without it."""
+    import platform
+    import subprocess
+    import sys
+
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        pytest.skip("mallopt is glibc's")
+    digests = [subprocess.run([sys.executable, "-c", _TRAIN_AND_HASH, mode], cwd=repo_root, check=True,
+                              capture_output=True, text=True).stdout.strip() for mode in ("default", "retain")]
+    assert len(digests[0]) == 64 and digests[0] == digests[1]

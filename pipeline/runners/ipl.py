@@ -26,10 +26,12 @@ def run(cfg: Config, paths: IPLPaths) -> str:
     """Train IPL (an IQL variant) for every seed at once and write the policy folder, curve and timings."""
     import torch
 
+    from pipeline.malloc import retain_freed_memory
     from pipeline.reward.train import preference_data
     from pipeline.rl.iql import offline_data
     from pipeline.rl.ipl import BatchedIPL, PreferencePairs, train_ipl
 
+    retain_freed_memory()  # as the policy stage: each step re-allocates its activations
     seeds = list(paths.seeds)
     if cfg.ipl.threads:
         torch.set_num_threads(cfg.ipl.threads)

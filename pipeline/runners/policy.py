@@ -41,8 +41,10 @@ def run_batched(cfg: Config, runs: Sequence[PolicyPaths]) -> str:
     curve rollouts, which is where batching pays on a GPU."""
     import torch
 
+    from pipeline.malloc import retain_freed_memory
     from pipeline.rl.iql import BatchedIQL, offline_data, train_iql
 
+    retain_freed_memory()  # each step re-allocates its activations: no mmap/munmap per step (pipeline/malloc.py)
     check_batchable(runs)
     messages, live = [], []
     for paths in runs:
