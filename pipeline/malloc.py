@@ -10,8 +10,9 @@ freed memory for reuse (``M_MMAP_MAX = 0``, trimming only past 2 GB free), toget
 attention changes of pipeline/reward/transformer.py, took the same run to 44.5 s (4.1 s system
 time), at the cost of the process keeping its peak heap until it exits. The numbers a stage
 computes do not change (benchmarks/malloc_retain.py hashes IQL's trained tensors under both). On
-the compiled 5-seed IQL update it measured 1.15-1.23x more seed-steps/s (1 thread, a 2-core AVX2
-EPYC VM, beside other jobs). PyTorch's CPU tuning guide recommends a caching allocator (jemalloc,
+the compiled 5-seed IQL update (1 thread, a 2-core AVX2 EPYC VM) it gained 1.15-1.24x seed-steps/s
+beside two other jobs and nothing on the quiet machine (0.99x, glibc's dynamic mmap threshold then
+keeps those blocks on the heap by itself). PyTorch's CPU tuning guide recommends a caching allocator (jemalloc,
 tcmalloc) for the same reason; this needs none installed.
 """
 
