@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import multiprocessing as mp
+import queue
 import statistics
 from pathlib import Path
 
@@ -59,11 +60,18 @@ def _sac(retain: bool, updates: int, params: str, results) -> None:
 
 
 def _child(target, *args) -> tuple[float, str | None]:
+    """Run ``target`` in a fresh spawned process; its (rate, digest). A child that dies fails the run."""
     ctx = mp.get_context("spawn")
     results = ctx.Queue()
     proc = ctx.Process(target=target, args=(*args, results))
     proc.start()
-    out = results.get(timeout=1800)
+    while True:
+        try:
+            out = results.get(timeout=5)
+            break
+        except queue.Empty:
+            if proc.exitcode is not None:
+                raise RuntimeError(f"a benchmark process failed (exit code {proc.exitcode})") from None
     proc.join()
     return out
 
