@@ -89,7 +89,8 @@ def main() -> None:
     sac = load_config(args.params).sac
     update_rate = sac_updates_per_s(sac, args.batch, args.updates)
     flops = sac_update_flops(args.batch, sac.hidden_dim, sac.hidden_depth)
-    layer_gemm = matmul_gflops(args.batch, 256, 256, 500)  # one hidden layer of the update
+    width = sac.hidden_dim
+    layer_gemm = matmul_gflops(args.batch, width, width, 500)  # one hidden layer of the update
     big_gemm = matmul_gflops(2048, 2048, 2048, 5)  # the machine's dense peak, roughly
     sac_gflops = flops * update_rate / 1e9
     # one PEBBLE step = one env step + one actor forward + one SAC update
@@ -102,7 +103,7 @@ def main() -> None:
         "sac_batch": args.batch,
         "sac_update_gflop": round(flops / 1e9, 3),
         "sac_achieved_gflops": round(sac_gflops, 2),
-        "matmul_gflops_512x256x256": round(layer_gemm, 2),
+        f"matmul_gflops_{args.batch}x{width}x{width}": round(layer_gemm, 2),
         "matmul_gflops_2048cubed": round(big_gemm, 2),
         "sac_vs_layer_gemm": round(sac_gflops / layer_gemm, 3),
         "sac_vs_big_gemm": round(sac_gflops / big_gemm, 3),
