@@ -163,7 +163,8 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   hidden: [256, 256]    # actor, critic, value
   learning_rate: 3.0e-4 # Adam
   actor_schedule: cosine  # IQL decays the actor's rate to 0 over `steps`
-  discount: 0.99
+  discount: 0.99        # quick store, 5 x 50: ground truth 42.0 / 47.6 / 66.0 / 63.2% at 0.95 / 0.98 / 0.995 / 0.999
+                        # (0.99: 57.6), PT 99.2 / 97.6 / 94.8 / 89.6% (0.99: 92.8): none lifts the ground truth to 80. README
   expectile: 0.7
   temperature: 3.0      # beta (Robomimic: 0.5)
   max_weight: 100.0     # exp-advantage weights clipped, as IQL
