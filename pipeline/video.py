@@ -10,7 +10,9 @@ The task's suite draws each frame (``Suite.video_frame``): Meta-World through gy
 
 from __future__ import annotations
 
+import importlib
 import os
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +30,29 @@ def select_backend(cfg: VideoConfig) -> str:
     return "egl" if torch.cuda.is_available() else "osmesa"
 
 
+def preload_gl_backend(backend: str) -> None:
+    """Import MuJoCo's module for ``backend`` (which loads PyOpenGL) on a thread of its own, before any
+    renderer exists. PyOpenGL keeps the ImportError of its optional accelerator, and that error's
+    traceback keeps every frame of the importing stack alive: imported while gymnasium built the
+    first renderer, it held that renderer until interpreter shutdown, whose ``__del__`` then printed
+    "'NoneType' object has no attribute 'OSMesaDestroyContext'". Best effort: a backend that fails
+    to load here fails, with its own message, where the renderer is built."""
+
+    def load() -> None:
+        try:
+            importlib.import_module(f"mujoco.{backend}")
+        except Exception:  # noqa: BLE001 (reported where the renderer is built)
+            pass
+
+    worker = threading.Thread(target=load, name=f"load-{backend}")
+    worker.start()
+    worker.join()
+
+
 def rollout_frames(policy: BatchPolicy, seed_index: int, num_seeds: int, task: str, env_seed: int, episode_length: int, cfg: VideoConfig) -> tuple[list[np.ndarray], list[bool]]:
     """Frames of ``cfg.episodes`` episodes (each ends 10 frames after its first success)."""
     os.environ.setdefault("MUJOCO_GL", select_backend(cfg))
+    preload_gl_backend(os.environ["MUJOCO_GL"])
     pool = EnvPool(task, 1, episode_length)  # its start() reseeds either suite's env like the evaluation
     env, frames, successes = pool.envs[0], [], []
     try:

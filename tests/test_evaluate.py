@@ -101,6 +101,33 @@ def test_curve_files(tmp_path):
     assert rows[0]["success_mean"] == 0.25 and rows[0]["actor_loss_mean"] == 1.5
 
 
+VIDEO_THEN_EXIT = """
+import sys
+from pathlib import Path
+from pipeline.evaluate import uniform_random_batch_policy
+from pipeline.video import record_video
+from tests.conftest import tiny_config
+cfg = tiny_config(video={"episodes": 1, "frame_every": 15, "size": 32, "fps": 5}).video
+record_video(uniform_random_batch_policy(4, 0), 1, "window-open", 0, 30, cfg, Path(sys.argv[1]))
+"""
+
+
+@pytest.mark.render
+def test_a_process_that_rendered_exits_without_renderer_errors(tmp_path, repo_root):
+    """MUJOCO_GL unset, as under `make run`: the video module picks the backend, and the renderer
+    it built is freed before shutdown (PyOpenGL once kept it alive to a failing ``__del__``)."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"} | {"PYTHONPATH": str(repo_root)}
+    proc = subprocess.run([sys.executable, "-c", VIDEO_THEN_EXIT, str(tmp_path / "v.gif")], cwd=repo_root, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (tmp_path / "v.gif").exists()
+    assert "Exception ignored" not in proc.stderr, proc.stderr[-2000:]
+
+
 @pytest.mark.render
 def test_video_gif(tmp_path):
     from PIL import Image
