@@ -117,3 +117,16 @@ def pytest_runtest_setup(item) -> None:
         reason = render_library_missing()
         if reason:
             pytest.skip(reason)
+
+
+# The slowest files first (seconds on a quiet 2-core host, `make test`'s --durations=0): pytest-xdist's
+# `--dist loadfile` hands files to its workers in collection order, alphabetical by default, which
+# left the two slowest (the study queue and the Ray cluster) to the end and one worker idle for
+# ~2 minutes. Longest-first balances the two workers. A name missing here only costs balance.
+SLOW_FILES_FIRST = ("test_e2e.py", "test_study_ray.py", "test_studies.py", "test_atomic_outputs.py",
+                    "test_task_similarity.py", "test_pebble.py", "test_suites.py", "test_robomimic.py")
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_FILES_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: order within a file kept
