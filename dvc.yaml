@@ -23,6 +23,8 @@ stages:
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
+      - pipeline/reward/__init__.py
+      - pipeline/reward/registry.py  # the reward kinds (this stage checks every cell's reward against them)
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/validate.py
@@ -670,6 +672,8 @@ stages:
       - pipeline/schema.py
       - pipeline/labels/__init__.py
       - pipeline/labels/registry.py  # the label methods' params groups (config reads them)
+      - pipeline/reward/__init__.py
+      - pipeline/reward/registry.py  # the reward kinds' column names
       - pipeline/envs
       - pipeline/suites   # the task suites: any file in it (a new suite needs no edit here)
       - stages/report.py

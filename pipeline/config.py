@@ -489,7 +489,8 @@ class ColumnConfig(Section):
     set, a reward model and a policy learner, trained on every (source, target) pair of the params."""
 
     labels: str = Field(description="label method (one of `labels.methods`)")
-    reward: Literal["pt", "rpt", "pt_semi", "none"] = Field(description="reward model trained on the labels (none: IPL's implicit reward)")
+    reward: str = Field(pattern=r"^[a-z][a-z0-9_]*$", description="reward model trained on the labels (a kind of pipeline/reward/registry.py, "
+                        "checked by the validate stage; none: IPL's implicit reward)")
     policy: Literal["iql", "ipl"] = Field(description="iql on the reward model's rewards | ipl straight from the labels")
     seeds: int = Field(ge=1, le=64, description="seeds seed..seed+seeds-1, trained batched")
 

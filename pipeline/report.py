@@ -20,6 +20,7 @@ from typing import Any
 from pipeline import stats
 from pipeline.atomic import atomic_file
 from pipeline.labels import registry
+from pipeline.reward import registry as reward_registry
 
 # (label method, reward model, policy algorithm) -> the paper's column name
 METHOD_COLUMNS = {
@@ -34,7 +35,6 @@ METHOD_COLUMNS = {
     ("cpa_rank", "rpt", "iql"): "RPT+CPA-rank",
     ("random_prior", "pt", "iql"): "PT+RandPrior",
 }
-REWARD_NAMES = {"pt": "PT", "rpt": "RPT", "pt_semi": "PT+Semi", "none": "IPL"}
 CONTROL_COLUMN = "Control (no labels)"
 GROUND_TRUTH_COLUMN = "Ground truth (reference)"
 COLUMN_ORDER = ["PT", "PT+Semi", "IPL", "PT+Sim", "PT+RandPrior", "PT+CPA", "RPT+CPA", "IPL+CPA", "PT+CPA-rank",
@@ -67,7 +67,7 @@ class RunResult:
 
 
 def column_for(labels: str, reward: str, policy: str) -> str:
-    fallback = f"{REWARD_NAMES.get(reward, reward)}+{registry.get(labels).column}" if labels in registry.METHODS else f"{reward}+{labels}"
+    fallback = f"{reward_registry.title(reward)}+{registry.get(labels).column}" if labels in registry.METHODS else f"{reward}+{labels}"
     return METHOD_COLUMNS.get((labels, reward, policy), fallback)
 
 

@@ -20,6 +20,7 @@ import re
 from dataclasses import dataclass
 
 from pipeline.atomic import atomic_file, atomic_write_text
+from pipeline.reward import registry as reward_registry
 
 Pair = tuple[str, str]
 
@@ -48,10 +49,9 @@ class Cell:
 
     @property
     def column(self) -> str:
-        names = {"pt": "PT", "rpt": "RPT", "pt_semi": "PT+Semi"}
         label = {"scripted": "", "cpa": "+CPA", "mixed": "+CPA", "few_shot_oracle": " (oracle only)",
                  "noisy": " (noisy)", "similarity": "+Sim"}.get(self.labels, f"+{self.labels}")
-        return names[self.reward] + label
+        return reward_registry.title(self.reward) + label
 
 
 @dataclass(frozen=True)

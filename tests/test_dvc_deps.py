@@ -257,5 +257,6 @@ def test_common_does_not_import_a_stage_command():
 @pytest.mark.parametrize("stage", ["source", "target", "labels"])
 def test_reward_model_edits_do_not_rerun_data_collection_or_labels(stage):
     deps = stage_deps(dvc_stages((REPO / "dvc.yaml").read_text())[stage])
-    for module in ("pipeline/reward/transformer.py", "pipeline/reward/train.py", "pipeline/reward/__init__.py", "pipeline/rl/iql.py"):
+    for module in ("pipeline/reward/transformer.py", "pipeline/reward/train.py", "pipeline/reward/metrics.py",
+                   "pipeline/reward/registry.py", "pipeline/reward/__init__.py", "pipeline/rl/iql.py"):
         assert not any(covers(d, module) for d in deps), f"{stage} reruns when {module} changes"

@@ -28,6 +28,7 @@ class RewardModel:
     loss: str  # "module:function", see the module docstring
     params: tuple[str, ...]  # params groups it reads besides pt (all kinds read pt: training and trunk)
     summary: str
+    column: str = ""  # its name in the results table and the studies (PT, RPT, ...); empty: the kind's name
 
     @property
     def groups(self) -> tuple[str, ...]:
@@ -41,16 +42,24 @@ class RewardModel:
 
 MODELS: dict[str, RewardModel] = {m.name: m for m in (
     RewardModel("pt", "pt", "pipeline.reward.train:pt_pair_loss", (),
-                "Preference Transformer: Bradley-Terry CE on the preference-attention score"),
+                "Preference Transformer: Bradley-Terry CE on the preference-attention score", "PT"),
     RewardModel("rpt", "rpt", "pipeline.reward.train:rpt_pair_loss", ("rpt",),
-                "Robust PT (PEARL Eq. 7-10): CE on reward means and samples, an entropy floor"),
+                "Robust PT (PEARL Eq. 7-10): CE on reward means and samples, an entropy floor", "RPT"),
     RewardModel("pt_semi", "pt", "pipeline.reward.train:pt_semi_pair_loss", ("pt_semi",),
-                "PT plus SURF's confident pseudo-labels on unlabelled segment pairs"),
+                "PT plus SURF's confident pseudo-labels on unlabelled segment pairs", "PT+Semi"),
 )}
 
 
 def names() -> tuple[str, ...]:
     return tuple(MODELS)
+
+
+def title(name: str) -> str:
+    """A column's reward part in the tables: the kind's ``column``, ``IPL`` for none (IPL's implicit
+    reward), or the name itself when no kind of that name is registered (a record of older code)."""
+    if name == "none":
+        return "IPL"
+    return (MODELS[name].column or name) if name in MODELS else name
 
 
 def get(name: str) -> RewardModel:

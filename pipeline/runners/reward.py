@@ -57,7 +57,7 @@ def train_and_relabel(labels: Store, target: Store, cfg: Config, kind: str, seed
     import torch
 
     from pipeline.malloc import retain_freed_memory
-    from pipeline.reward import reward_metrics, segment_predictions
+    from pipeline.reward.metrics import reward_metrics, segment_predictions
     from pipeline.reward.relabel import predict_rewards
     from pipeline.reward.train import preference_data, train_ensemble
     from pipeline.reward.transformer import save_checkpoint

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.atomic import atomic_write_text
-from pipeline.config import Config
+from pipeline.config import Config, ConfigError
 
 MARKER = "params validated\n"  # constant: a valid edit must not rerun the stages that depend on it
 
@@ -18,7 +18,23 @@ class ValidatePaths:
 
 
 def run(cfg: Config, paths: ValidatePaths) -> str:
+    check_reward_kinds(cfg, paths.params)
     if paths.out is not None:
         atomic_write_text(paths.out, MARKER)
     return (f"{paths.params}: valid ({len(cfg.sources)} sources, {len(cfg.targets)} targets, "
             f"{len(cfg.labels.methods)} label methods)")
+
+
+def check_reward_kinds(cfg: Config, params: Path) -> None:
+    """Every IQL cell's ``reward`` is a kind of pipeline/reward/registry.py. The schema checks only its
+    spelling: were config to read the registry, every stage would depend on it, and registering a
+    reward model would rerun data collection and labels. Here, only this stage does; its marker is
+    constant, so a valid edit reruns nothing after it."""
+    from pipeline.reward import registry
+
+    cells = [(f"columns.{i}.reward", c.reward) for i, c in enumerate(cfg.columns)]
+    cells += [(f"runs.{name}.reward", r.reward) for name, r in cfg.runs.items()]
+    bad = [f"  {key} = {kind!r}: unknown reward model (known: {list(registry.names())})"
+           for key, kind in cells if kind not in registry.names()]
+    if bad:
+        raise ConfigError(f"{params}: {len(bad)} invalid value(s)\n" + "\n".join(bad))
