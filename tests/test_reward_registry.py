@@ -1,4 +1,4 @@
-"""The reward-model registry: the one list of kinds that config, training and provenance agree on."""
+"""The reward-model registry: the one list of kinds that the validate stage, training, the tables and provenance agree on."""
 
 from __future__ import annotations
 
