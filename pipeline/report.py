@@ -50,6 +50,7 @@ class RunResult:
     kind: str = ""  # oracle | transfer | baseline (the label method's, pipeline/labels/registry.py) | reference | control
     episodes: int | None = None  # evaluation episodes behind each seed's rate
     reward_oracle_accuracy: float | None = None  # the reward model's, on all pairs (no reward model: None)
+    reward_success_separation: float | None = None  # its ensemble reward's (pipeline/reward/metrics.py)
     label_accuracy: float | None = None  # the label set's, against the scripted oracle
 
     @property
@@ -166,27 +167,31 @@ def _percent_interval(ci: tuple[float, float]) -> str:
     return f"[{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
 
 
-def rank_correlations(cell_stats: dict[tuple[str, str], CellStats]) -> dict[str, stats.RankCorrelation]:
-    """Per pair: Spearman's rho between reward-model oracle accuracy and mean success over the
-    pair's cells; the control, the ground-truth reference and IPL cells (no reward model) are left out."""
+def rank_correlations(cell_stats: dict[tuple[str, str], CellStats],
+                      measure: str = "reward_oracle_accuracy") -> dict[str, stats.RankCorrelation]:
+    """Per pair: Spearman's rho between a reward-model measure of the cells (a ``RunResult`` field:
+    oracle accuracy, or success separation) and mean success over the pair's cells; the control,
+    the ground-truth reference and IPL cells (no reward model) are left out."""
     by_pair: dict[str, list[CellStats]] = {}
     for cell in _ordered(cell_stats):
-        if cell.result.kind != "control" and cell.result.reward_oracle_accuracy is not None:
+        if cell.result.kind != "control" and getattr(cell.result, measure) is not None:
             by_pair.setdefault(cell.result.pair, []).append(cell)
-    return {pair: stats.spearman([c.result.reward_oracle_accuracy for c in cells], [c.result.mean for c in cells])
+    return {pair: stats.spearman([getattr(c.result, measure) for c in cells], [c.result.mean for c in cells])
             for pair, cells in by_pair.items()}
 
 
 LABEL_QUALITY = "label quality (reward-model oracle accuracy)"
+SEPARATION = "the reward's success separation"
 
 
-def _correlation_line(pair: str, corr: stats.RankCorrelation) -> str:
+def _correlation_line(pair: str, corr: stats.RankCorrelation, measure: str = LABEL_QUALITY) -> str:
     rho = "—" if corr.rho is None else f"{corr.rho:.2f}"
     p = "" if corr.p_value is None else f", p = {corr.p_value:.3f}"
-    return f"- {pair}: Spearman ρ = {rho} over {corr.n} cells{p}: {corr.verdict(LABEL_QUALITY, 'success')}."
+    return f"- {pair}: Spearman ρ = {rho} over {corr.n} cells{p}: {corr.verdict(measure, 'success')}."
 
 
-def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlations: dict[str, stats.RankCorrelation]) -> str:
+def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlations: dict[str, stats.RankCorrelation],
+                       separations: dict[str, stats.RankCorrelation] | None = None) -> str:
     lines = [
         f"Per cell over its seeds, in percent: mean and interquartile mean (IQM, the mean of the middle half "
         f"of the seeds), the 95% interval of the mean from {stats.RESAMPLES} bootstrap resamples (seeds drawn "
@@ -198,8 +203,8 @@ def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlation
         f"{MARKS_EXPLAINED}. The average row of Table 1 gives its interval from the same bootstrap "
         "stratified by pair. reports/results.json holds these numbers as fractions.",
         "",
-        "| pair | column | kind | seeds × episodes | mean | IQM | 95% interval | P(> control) | reward-model oracle acc. | label acc. |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| pair | column | kind | seeds × episodes | mean | IQM | 95% interval | P(> control) | reward-model oracle acc. | success separation | label acc. |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for cell in _ordered(cell_stats):
         r = cell.result
@@ -207,7 +212,7 @@ def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlation
         lines.append(
             f"| {r.pair} | {r.column}{CONTROL_MARKS.get(cell.versus_control, '')} | {r.kind} | {len(r.success)} × {r.episodes or '?'} | "
             f"{_percent(r.mean)} | {_percent(cell.iqm)} | {_percent_interval(cell.ci95)} | {p_better} | "
-            f"{_percent(r.reward_oracle_accuracy)} | {_percent(r.label_accuracy)} |")
+            f"{_percent(r.reward_oracle_accuracy)} | {_percent(r.reward_success_separation)} | {_percent(r.label_accuracy)} |")
     few = sorted({len(c.result.success) for c in cell_stats.values() if len(c.result.success) < stats.FEW_SEEDS})
     if few:
         lines += ["", f"Caution: cells with {' or '.join(map(str, few))} seeds. A bootstrap over fewer than "
@@ -218,6 +223,14 @@ def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlation
               "oracle accuracy on all segment pairs and mean success; p from an exact permutation test "
               "(all orderings, up to 7 cells), two-sided:", ""]
     lines += [_correlation_line(pair, corr) for pair, corr in correlations.items()] or ["- no pair has a cell with a reward model."]
+    if separations:
+        lines += ["", "Does success follow the reward's success separation? The same test on the probability that the "
+                  "reward IQL trains on (the ensemble's mean) is higher at a step before the first success of an episode "
+                  "that succeeds than at a step of an episode that never succeeds (pipeline/reward/metrics.py). A "
+                  "diagnostic found after the fact on the quick pair, where it tracked success across 14 reward "
+                  "stores and oracle accuracy did not (README: Results); it uses the success flags, as oracle "
+                  "accuracy uses the true returns:", ""]
+        lines += [_correlation_line(pair, corr, SEPARATION) for pair, corr in separations.items()]
     return "\n".join(lines)
 
 
@@ -225,7 +238,8 @@ def _rounded(value: float | None) -> float | None:
     return None if value is None else round(float(value), 6)
 
 
-def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlations: dict[str, stats.RankCorrelation]) -> dict[str, Any]:
+def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlations: dict[str, stats.RankCorrelation],
+                   separations: dict[str, stats.RankCorrelation] | None = None) -> dict[str, Any]:
     """reports/results.json: every cell's numbers (success as a fraction in [0, 1])."""
     cells = []
     for cell in _ordered(cell_stats):
@@ -236,10 +250,15 @@ def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlatio
             "success_mean": _rounded(r.mean), "success_std": _rounded(r.std), "success_iqm": _rounded(cell.iqm),
             "ci95": [_rounded(x) for x in cell.ci95], "ci95_iqm": [_rounded(x) for x in cell.ci95_iqm],
             "prob_improvement_over_control": _rounded(cell.prob_improvement), "versus_control": cell.versus_control or None,
-            "reward_oracle_accuracy": _rounded(r.reward_oracle_accuracy), "label_accuracy": _rounded(r.label_accuracy),
+            "reward_oracle_accuracy": _rounded(r.reward_oracle_accuracy),
+            "reward_success_separation": _rounded(r.reward_success_separation), "label_accuracy": _rounded(r.label_accuracy),
         })
-    spearman = [{"pair": pair, "cells": corr.n, "rho": _rounded(corr.rho), "p_value": _rounded(corr.p_value),
-                 "verdict": corr.verdict(LABEL_QUALITY, "success")} for pair, corr in correlations.items()]
+
+    def spearman_rows(corrs: dict[str, stats.RankCorrelation], measure: str) -> list[dict[str, Any]]:
+        return [{"pair": pair, "cells": corr.n, "rho": _rounded(corr.rho), "p_value": _rounded(corr.p_value),
+                 "verdict": corr.verdict(measure, "success")} for pair, corr in corrs.items()]
+
+    spearman = spearman_rows(correlations, LABEL_QUALITY)
     # flat numbers by run name: what `dvc metrics show/diff` and `dvc exp show` display (they skip lists)
     by_run = {c["run"]: {"success_mean": c["success_mean"], "success_iqm": c["success_iqm"], "ci95_low": c["ci95"][0],
                          "ci95_high": c["ci95"][1], "prob_improvement_over_control": c["prob_improvement_over_control"]}
@@ -248,7 +267,8 @@ def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlatio
             "about": "success as a fraction; ci95: 95% bootstrap interval of success_mean over seeds (pipeline/stats.py); "
                      "kind: oracle | transfer | baseline (the cell's label method), reference (IQL on the task's own "
                      "reward) or control (IQL on a constant reward)",
-            "cells": cells, "spearman_reward_accuracy_vs_success": spearman, "by_run": by_run}
+            "cells": cells, "spearman_reward_accuracy_vs_success": spearman,
+            "spearman_success_separation_vs_success": spearman_rows(separations or {}, SEPARATION), "by_run": by_run}
 
 
 def control_run_name(target: str) -> str:
@@ -313,6 +333,7 @@ def cell_quality(name: str, run, reports: Path, column: str) -> dict[str, Any]:
     labels = read_json(reports / "labels" / f"{run.source}-{run.target}-{run.labels}.json") or {}
     return {"kind": registry.get(run.labels).kind,
             "reward_oracle_accuracy": reward.get("oracle_accuracy_all_pairs"),
+            "reward_success_separation": reward.get("success_separation"),
             "label_accuracy": labels.get("accuracy") if labels.get("applicable", True) else None}
 
 
@@ -392,6 +413,7 @@ def build_outputs(cfg, reports: Path, paper: dict[str, Any]) -> tuple[str, dict[
     results, accuracy, missing = collect_results(cfg, reports)
     cell_stats = cell_statistics(results)
     correlations = rank_correlations(cell_stats)
+    separations = rank_correlations(cell_stats, "reward_success_separation")
     curves_png = plot_curves(cfg, reports, reports / "plots" / "learning_curves.png")
     videos = video_links(cfg, reports)
     parts = [
@@ -408,7 +430,7 @@ def build_outputs(cfg, reports: Path, paper: dict[str, Any]) -> tuple[str, dict[
         "",
         "## Statistics",
         "",
-        statistics_section(cell_stats, correlations),
+        statistics_section(cell_stats, correlations, separations),
         "",
         "## Label sets",
         "",
@@ -424,4 +446,4 @@ def build_outputs(cfg, reports: Path, paper: dict[str, Any]) -> tuple[str, dict[
         parts += ["", "## Videos", ""] + [f"- [{name}]({link})" for name, link in videos]
     if missing:
         parts += ["", "## Missing", ""] + [f"- {m} (stage not run)" for m in missing]
-    return "\n".join(parts) + "\n", results_record(cfg, cell_stats, correlations)
+    return "\n".join(parts) + "\n", results_record(cfg, cell_stats, correlations, separations)

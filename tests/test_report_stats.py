@@ -100,9 +100,11 @@ def test_report_writes_results_json_and_marks_cells_disjoint_from_the_control(tm
     success = {"scripted-pt": [0.9, 0.95, 1.0, 0.9, 0.95], "similarity-pt": [0.1, 0.9, 0.5, 0.3, 0.7],
                "cpa-pt": [0.6, 0.7, 0.8, 0.6, 0.7], "cpa-rpt": [0.0, 0.0, 0.05, 0.0, 0.0]}
     reward_accuracy = {"scripted-pt": 0.9, "similarity-pt": 0.55, "cpa-pt": 0.7, "cpa-rpt": 0.5}
+    separation = {"scripted-pt": 0.7, "similarity-pt": 0.6, "cpa-pt": 0.5, "cpa-rpt": 0.3}  # ranks 4, 3, 2, 1; success 4, 2, 3, 1
     for run, rates in success.items():
         _write(reports / f"eval/{prefix}-{run}.json", {"run": f"{prefix}-{run}", "success": rates, "episodes_per_seed": 20})
-        _write(reports / f"rewards/{prefix}-{run}.json", {"oracle_accuracy_all_pairs": reward_accuracy[run]})
+        _write(reports / f"rewards/{prefix}-{run}.json", {"oracle_accuracy_all_pairs": reward_accuracy[run],
+                                                           "success_separation": separation[run]})
     _write(reports / "eval/control-window-open.json", {"success": [0.3, 0.35, 0.4, 0.3, 0.35], "episodes_per_seed": 20})
     _write(reports / "eval/ground-truth-window-open.json", {"success": [0.7, 0.8, 0.9, 0.8, 0.7], "episodes_per_seed": 20})
     for method, accuracy in (("scripted", 1.0), ("similarity", 0.6), ("cpa", 0.58)):
@@ -133,6 +135,9 @@ def test_report_writes_results_json_and_marks_cells_disjoint_from_the_control(tm
     assert cells["Control (no labels)"]["reward_oracle_accuracy"] is None and cells["Control (no labels)"]["label_accuracy"] is None
     (spearman,) = record["spearman_reward_accuracy_vs_success"]
     assert spearman["cells"] == 4 and spearman["rho"] == pytest.approx(1.0) and "cannot separate" in spearman["verdict"]
+    assert pt["reward_success_separation"] == 0.7 and cells[reference]["reward_success_separation"] is None
+    (by_separation,) = record["spearman_success_separation_vs_success"]
+    assert by_separation["cells"] == 4 and by_separation["rho"] == pytest.approx(1 - 6 * 2 / (4 * 15))  # two ranks swapped
 
     text = (reports / "results.md").read_text()
     table1 = next(line for line in text.splitlines() if line.startswith(f"| {pair} |"))
@@ -140,6 +145,9 @@ def test_report_writes_results_json_and_marks_cells_disjoint_from_the_control(tm
     assert "78.0 ± 7.5† (—)" in table1  # the reference, above the control
     assert "† (‡): the cell's 95% interval lies wholly above (below) the control's" in text
     assert "Spearman ρ = 1.00 over 4 cells, p = 0.083" in text and "Caution" not in text  # 5 seeds each
+    assert "Spearman ρ = 0.80 over 4 cells" in text and "the reward's success separation" in text
+    pt_row = next(line for line in text.splitlines() if line.startswith(f"| {pair} | PT† |"))
+    assert "| 90.0 | 70.0 | 100.0 |" in pt_row  # oracle acc., success separation, label acc.
 
 
 def test_the_interval_covers_at_least_95_percent_when_seeds_differ_by_episode_noise_alone():

@@ -1,4 +1,4 @@
-"""A trained reward ensemble's metrics: held-out and all-pairs accuracy, return correlations."""
+"""A trained reward ensemble's metrics: held-out and all-pairs accuracy, return correlations, success separation."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pipeline.config import RPTConfig
 from pipeline.reward.train import PreferenceData, TrainResult, segment_score
 from pipeline.reward.transformer import SeedEnsemble
 
-__all__ = ["reward_metrics", "segment_predictions"]
+__all__ = ["reward_metrics", "segment_predictions", "separation_metrics", "success_separation"]
 
 
 def segment_predictions(ens: SeedEnsemble, data: PreferenceData, rpt: RPTConfig, batch: int, device: str) -> tuple[np.ndarray, np.ndarray]:
@@ -69,3 +69,38 @@ def reward_metrics(result: TrainResult, data: PreferenceData, scores: np.ndarray
     summary["label_oracle_agreement"] = float((data.label[decided] == data.oracle[decided]).mean())  # label quality
     return {**summary, "num_labels": int(data.num_pairs), "num_seeds": len(per_seed), "per_seed": per_seed}
 
+
+
+def success_separation(rewards: np.ndarray, episode_id: np.ndarray, success: np.ndarray) -> float | None:
+    """P(the reward at a step before the first success of an episode that succeeds > the reward at a
+    step of an episode that never succeeds), ties counting half: the Mann-Whitney AUC over all such
+    step pairs. Whether a reward prefers the competent episodes' approach to the failing episodes'
+    behaviour; found after the fact on the quick pair, it tracked IQL's success across reward models
+    where oracle accuracy did not (README: Results). None without both kinds of episode."""
+    pre, failed = _pre_success_and_failed_steps(episode_id, success)
+    if not len(pre) or not len(failed):
+        return None
+    ranks = stats.rankdata(np.concatenate([rewards[pre], rewards[failed]]))
+    wins = ranks[: len(pre)].sum() - len(pre) * (len(pre) + 1) / 2
+    return float(wins / (len(pre) * len(failed)))
+
+
+def _pre_success_and_failed_steps(episode_id: np.ndarray, success: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steps before the first success of each episode that succeeds, and every step of the others
+    (episodes are contiguous runs of ``episode_id``)."""
+    bounds = np.concatenate([[0], np.flatnonzero(np.diff(episode_id) != 0) + 1, [len(episode_id)]])
+    pre, failed = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
+    for begin, end in zip(bounds[:-1], bounds[1:]):
+        hits = np.flatnonzero(success[begin:end])
+        if len(hits):
+            pre.append(np.arange(begin, begin + hits[0]))
+        else:
+            failed.append(np.arange(begin, end))
+    return np.concatenate(pre), np.concatenate(failed)
+
+
+def separation_metrics(normalised: np.ndarray, episode_id: np.ndarray, success: np.ndarray) -> dict:
+    """:func:`success_separation` of the ensemble's mean reward (what IQL's ``ensemble_mean`` trains on:
+    the mean's scale does not change the ranks) and of each seed's ``(S, N)`` row."""
+    return {"success_separation": success_separation(normalised.mean(axis=0), episode_id, success),
+            "success_separation_per_seed": [success_separation(row, episode_id, success) for row in normalised]}
