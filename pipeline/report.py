@@ -191,7 +191,7 @@ def _correlation_line(pair: str, corr: stats.RankCorrelation, measure: str = LAB
 
 
 def statistics_section(cell_stats: dict[tuple[str, str], CellStats], correlations: dict[str, stats.RankCorrelation],
-                       separations: dict[str, stats.RankCorrelation] | None = None) -> str:
+                       separations: dict[str, stats.RankCorrelation]) -> str:
     lines = [
         f"Per cell over its seeds, in percent: mean and interquartile mean (IQM, the mean of the middle half "
         f"of the seeds), the 95% interval of the mean from {stats.RESAMPLES} bootstrap resamples (seeds drawn "
@@ -239,7 +239,7 @@ def _rounded(value: float | None) -> float | None:
 
 
 def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlations: dict[str, stats.RankCorrelation],
-                   separations: dict[str, stats.RankCorrelation] | None = None) -> dict[str, Any]:
+                   separations: dict[str, stats.RankCorrelation]) -> dict[str, Any]:
     """reports/results.json: every cell's numbers (success as a fraction in [0, 1])."""
     cells = []
     for cell in _ordered(cell_stats):
@@ -268,7 +268,7 @@ def results_record(cfg, cell_stats: dict[tuple[str, str], CellStats], correlatio
                      "kind: oracle | transfer | baseline (the cell's label method), reference (IQL on the task's own "
                      "reward) or control (IQL on a constant reward)",
             "cells": cells, "spearman_reward_accuracy_vs_success": spearman,
-            "spearman_success_separation_vs_success": spearman_rows(separations or {}, SEPARATION), "by_run": by_run}
+            "spearman_success_separation_vs_success": spearman_rows(separations, SEPARATION), "by_run": by_run}
 
 
 def control_run_name(target: str) -> str:

@@ -9,7 +9,7 @@ from pipeline.config import RPTConfig
 from pipeline.reward.train import PreferenceData, TrainResult, segment_score
 from pipeline.reward.transformer import SeedEnsemble
 
-__all__ = ["reward_metrics", "segment_predictions", "separation_metrics", "success_separation"]
+__all__ = ["reward_metrics", "segment_predictions", "success_separation", "with_success_separation"]
 
 
 def segment_predictions(ens: SeedEnsemble, data: PreferenceData, rpt: RPTConfig, batch: int, device: str) -> tuple[np.ndarray, np.ndarray]:
@@ -70,7 +70,6 @@ def reward_metrics(result: TrainResult, data: PreferenceData, scores: np.ndarray
     return {**summary, "num_labels": int(data.num_pairs), "num_seeds": len(per_seed), "per_seed": per_seed}
 
 
-
 def success_separation(rewards: np.ndarray, episode_id: np.ndarray, success: np.ndarray) -> float | None:
     """P(the reward at a step before the first success of an episode that succeeds > the reward at a
     step of an episode that never succeeds), ties counting half: the Mann-Whitney AUC over all such
@@ -99,8 +98,11 @@ def _pre_success_and_failed_steps(episode_id: np.ndarray, success: np.ndarray) -
     return np.concatenate(pre), np.concatenate(failed)
 
 
-def separation_metrics(normalised: np.ndarray, episode_id: np.ndarray, success: np.ndarray) -> dict:
-    """:func:`success_separation` of the ensemble's mean reward (what IQL's ``ensemble_mean`` trains on:
-    the mean's scale does not change the ranks) and of each seed's ``(S, N)`` row."""
-    return {"success_separation": success_separation(normalised.mean(axis=0), episode_id, success),
-            "success_separation_per_seed": [success_separation(row, episode_id, success) for row in normalised]}
+def with_success_separation(metrics: dict, normalised: np.ndarray, episode_id: np.ndarray, success: np.ndarray) -> dict:
+    """``metrics`` (:func:`reward_metrics`'s) with :func:`success_separation` added: of the ensemble's mean
+    reward (what IQL's ``ensemble_mean`` trains on: the mean's scale does not change the ranks), and in
+    each per-seed entry of that seed's row of ``normalised (S, N)``."""
+    per_seed = [{**entry, "success_separation": success_separation(row, episode_id, success)}
+                for entry, row in zip(metrics["per_seed"], normalised, strict=True)]
+    return {**metrics, "success_separation": success_separation(normalised.mean(axis=0), episode_id, success),
+            "per_seed": per_seed}

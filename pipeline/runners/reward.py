@@ -57,7 +57,7 @@ def train_and_relabel(labels: Store, target: Store, cfg: Config, kind: str, seed
     import torch
 
     from pipeline.malloc import retain_freed_memory
-    from pipeline.reward.metrics import reward_metrics, segment_predictions, separation_metrics
+    from pipeline.reward.metrics import reward_metrics, segment_predictions, with_success_separation
     from pipeline.reward.relabel import predict_rewards
     from pipeline.reward.train import preference_data, train_ensemble
     from pipeline.reward.transformer import save_checkpoint
@@ -80,7 +80,7 @@ def train_and_relabel(labels: Store, target: Store, cfg: Config, kind: str, seed
         raw = predict_rewards(result.ensemble, target["observations"], target["actions"], target["episode_id"],
                               pt.relabel_batch, device)
         normalised, scale = normalise(raw, target["episode_id"])
-        metrics.update(separation_metrics(normalised, target["episode_id"], target["success"]))
+        metrics = with_success_separation(metrics, normalised, target["episode_id"], target["success"])
         attrs = {
             "run": run, "model": kind, "target_task": target.attrs["task"], "labels": str(labels.path),
             "label_method": labels.attrs.get("method"), "source_task": labels.attrs.get("source_task"),
