@@ -166,7 +166,8 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   discount: 0.99        # quick store, 5 x 50: ground truth 42.0 / 47.6 / 66.0 / 63.2% at 0.95 / 0.98 / 0.995 / 0.999
                         # (0.99: 57.6), PT 99.2 / 97.6 / 94.8 / 89.6% (0.99: 92.8): none lifts the ground truth to 80. README
   expectile: 0.7
-  temperature: 3.0      # beta (Robomimic: 0.5)
+  temperature: 3.0      # beta (Robomimic: 0.5); ground truth, 5 x 50: window-open 34.0 / 58.0 / 22.0% at 1 / 3 / 10,
+                        # drawer-open 83.2 / 57.6 / 8.4 / 0.0% at 0 / 0.3 / 1 / 3 (weighting hurts there). README: Results
   max_weight: 100.0     # exp-advantage weights clipped, as IQL
   dropout: 0.0          # actor dropout (Robomimic: 0.1)
   tau: 0.005            # target-critic Polyak rate
