@@ -9,7 +9,10 @@ sets) come from DVC's run cache.
 
 The quick profile adds ``QUICK_BUDGET`` (half the IQL steps, fewer evaluation episodes, no videos)
 so that every study fits a 2-core machine; the paper profile runs the same experiments at full size on the
-paper's task pairs.
+paper's task pairs. A replication study (``store-draws``) is the exception: it reruns the results
+table's own cells at the profile's budget under other values of ``seed`` (new source and target data,
+label draws, model seeds), and its report pools every point's seeds into one interval per cell with the
+points as strata, the spread between data draws that one table's intervals over IQL seeds leave out.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from pipeline import stats
 from pipeline.atomic import atomic_file, atomic_write_text
 from pipeline.reward import registry as reward_registry
 
@@ -50,7 +54,7 @@ class Cell:
     @property
     def column(self) -> str:
         label = {"scripted": "", "cpa": "+CPA", "mixed": "+CPA", "few_shot_oracle": " (oracle only)",
-                 "noisy": " (noisy)", "similarity": "+Sim"}.get(self.labels, f"+{self.labels}")
+                 "noisy": " (noisy)", "similarity": "+Sim", "cpa_rank": "+CPA-rank"}.get(self.labels, f"+{self.labels}")
         return reward_registry.title(self.reward) + label
 
 
@@ -75,6 +79,8 @@ class Study:
     notes: str = ""
     required_labels: tuple[str, ...] = ()  # label sets every point needs besides its cells'
     all_pairs_in_quick: bool = False  # the quick profile runs the paper's pairs too (cheap studies)
+    replication: bool = False  # the profile's own budget, the control and ground-truth rows, pooled rows
+    default_seeds: int = 2  # seeds per run unless `pearl study queue --seeds` says otherwise
 
     def experiment_name(self, point: Point) -> str:
         value = point.value  # git ref names: 0.1 -> 0p1
@@ -86,6 +92,9 @@ class Study:
 
 
 RPT_CPA = Cell("cpa", "rpt")
+# the quick profile's results-table columns (params.yaml `columns`; a test keeps the two in step)
+TABLE_CELLS = (Cell("scripted", "pt"), Cell("similarity", "pt"), Cell("cpa", "pt"), RPT_CPA, Cell("cpa_rank", "rpt"))
+STORE_DRAWS = (0, 1, 2)
 
 
 def _few_shot_point(oracle: int) -> Point:
@@ -131,6 +140,12 @@ STUDIES: dict[str, Study] = {study.name: study for study in (
           "App. F.1", "pairs", (Point("meta-world", (), ()),), METAWORLD_PAIRS, required_labels=("cpa",),
           all_pairs_in_quick=True, notes="No policy is trained: the experiment collects the 8 pairs' datasets, labels them "
           "with CPA and runs the task-similarity stage."),
+    Study("store-draws", "The results table over draws of the data: its cells, the control and the ground truth per value of `seed`",
+          "Table 1 (replicated)", "seed", tuple(Point(s, (f"seed={s}",), TABLE_CELLS) for s in STORE_DRAWS),
+          (("faucet-close", "window-open"),), replication=True, default_seeds=5,
+          notes="`seed` draws the source and target data, the label pairs and the model seeds anew; every point runs "
+                "at the profile's budget. A pooled row's interval is the stratified bootstrap of the results table "
+                "(pipeline/stats.py) over every point's seeds, each point a stratum."),
 )}
 
 
@@ -162,6 +177,8 @@ def point_overrides(study: Study, point: Point, pairs: tuple[Pair, ...], seeds: 
                  f"labels.methods=[{', '.join(study.label_methods(point))}]",
                  "columns=[]", "ipl_columns=[]", "~runs", f"+runs={hydra_dict(runs)}", "~ipl_runs", "+ipl_runs={}",
                  *point.overrides]
+    if study.replication:  # the table's own budget; only the videos go
+        return overrides + ["video.enabled=false"]
     return overrides + (quick_budget(cfg) if cfg.profile == "quick" else [])
 
 
@@ -272,32 +289,81 @@ def similarity_rows(experiments: dict[str, dict], study: Study, read_file=None) 
     return [dict(row, experiment=name) for row in report.get("pairs", [])] + [{"pearson": report.get("pearson", {})}]
 
 
-def cell_metrics(exp: dict, cell: Cell, pair: Pair) -> dict:
+def _per_seed_success(exp: dict, path: str, read_file) -> list[float] | None:
+    """An evaluation's per-seed success rates: `dvc exp show` drops lists from metrics, so they are
+    read from the experiment's commit with ``read_file(rev, path)`` when given."""
+    listed = exp["metrics"].get(path, {}).get("success")
+    if listed is None and read_file is not None:
+        try:
+            listed = json.loads(read_file(exp["rev"], path)).get("success")
+        except Exception:  # not in that commit: the row keeps its mean and std only
+            return None
+    return None if listed is None else [float(x) for x in listed]
+
+
+def _success_metrics(exp: dict, path: str, read_file) -> dict:
+    evaluation = exp["metrics"].get(path, {})
+    out = {"success_mean": evaluation.get("success_mean"), "success_std": evaluation.get("success_std"),
+           "episodes": evaluation.get("episodes_per_seed")}
+    if read_file is not None or "success" in evaluation:
+        out["success"] = _per_seed_success(exp, path, read_file)
+    return out
+
+
+def cell_metrics(exp: dict, cell: Cell, pair: Pair, read_file=None) -> dict:
     """Success (mean, std over seeds), label accuracy and reward-model accuracy of one cell."""
     run = cell.run_name(pair)
     metrics = exp["metrics"]
-    evaluation = metrics.get(f"reports/eval/{run}.json", {})
     reward = metrics.get(f"reports/rewards/{run}.json", {})
     labels = metrics.get(f"reports/labels/{pair[0]}-{pair[1]}-{cell.labels}.json", {})
-    return {"success_mean": evaluation.get("success_mean"), "success_std": evaluation.get("success_std"),
-            "episodes": evaluation.get("episodes_per_seed"), "seeds": exp["params"].get("runs", {}).get(run, {}).get("seeds"),
+    return {**_success_metrics(exp, f"reports/eval/{run}.json", read_file),
+            "seeds": exp["params"].get("runs", {}).get(run, {}).get("seeds"),
             "label_accuracy": labels.get("accuracy"), "num_labels": labels.get("num_labels"),
             "reward_oracle_accuracy": reward.get("oracle_accuracy_all_pairs"),
             "reward_return_pearson": reward.get("return_pearson")}
 
 
-def study_table(study: Study, experiments: dict[str, dict], pairs: tuple[Pair, ...]) -> list[dict]:
-    """One row per (pair, point, cell) with its metrics; missing experiments are listed as such."""
+BASELINE_ROWS = (("Ground truth (reference)", "ground-truth"), ("Control (no labels)", "control"))
+
+
+def baseline_metrics(exp: dict, prefix: str, target: str, read_file=None) -> dict:
+    """Success of the target's label-free control or ground-truth reference (stage baselines@<target>)."""
+    return {**_success_metrics(exp, f"reports/eval/{prefix}-{target}.json", read_file),
+            "seeds": exp["params"].get("control", {}).get("seeds")}
+
+
+def study_table(study: Study, experiments: dict[str, dict], pairs: tuple[Pair, ...], read_file=None) -> list[dict]:
+    """One row per (pair, point, cell) with its metrics; missing experiments are listed as such. A
+    replication study adds the control and ground-truth rows per point and :func:`pooled_rows`."""
     rows = []
     for pair in pairs:
         for point in study.points:
             name = study.experiment_name(point)
             exp = experiments.get(name)
+            base = {"pair": f"{pair[0]}->{pair[1]}", "value": point.value, "experiment": name}
             for cell in point.cells:
-                row = {"pair": f"{pair[0]}->{pair[1]}", "value": point.value, "experiment": name, "method": cell.column}
-                row.update(cell_metrics(exp, cell, pair) if exp else {"missing": True})
-                rows.append(row)
-    return rows
+                rows.append({**base, "method": cell.column, **(cell_metrics(exp, cell, pair, read_file) if exp else {"missing": True})})
+            for method, prefix in BASELINE_ROWS if study.replication else ():
+                rows.append({**base, "method": method, **(baseline_metrics(exp, prefix, pair[1], read_file) if exp else {"missing": True})})
+    return rows + (pooled_rows(rows) if study.replication else [])
+
+
+def pooled_rows(rows: list[dict]) -> list[dict]:
+    """Per (pair, method): the mean over every point's seeds and its 95% stratified bootstrap interval,
+    each point one stratum (its seeds' rates and episodes, as the results table's intervals). Points
+    without per-seed rates are left out, and ``points`` says how many went in."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in rows:
+        if row.get("success"):
+            groups.setdefault((row["pair"], row["method"]), []).append(row)
+    pooled = []
+    for (pair, method), members in groups.items():
+        strata = [stats.SeedRates(tuple(r["success"]), r.get("episodes")) for r in members]
+        low, high = stats.interval(strata)
+        pooled.append({"pair": pair, "value": "pooled", "experiment": ", ".join(r["experiment"] for r in members),
+                       "method": method, "success_mean": stats.point(strata), "ci95": [low, high],
+                       "points": len(members), "seeds": sum(len(r["success"]) for r in members)})
+    return pooled
 
 
 def _pct(value) -> str:
@@ -309,6 +375,8 @@ def _success(row: dict) -> str:
         return "not run"
     if row["success_mean"] is None:
         return "–"
+    if "ci95" in row:  # a pooled row: its interval over the points' seeds
+        return f"{_pct(row['success_mean'])} [{_pct(row['ci95'][0])}, {_pct(row['ci95'][1])}] ({row['points']} points)"
     return f"{_pct(row['success_mean'])} ± {_pct(row['success_std'])}"
 
 
@@ -350,7 +418,7 @@ def plot(study: Study, rows: list[dict], path) -> None:
     fig, ax = plt.subplots(figsize=(6, 4))
     lines: dict[tuple[str, str], list[dict]] = {}
     for row in rows:
-        if not row.get("missing") and row["success_mean"] is not None:
+        if not row.get("missing") and row["success_mean"] is not None and row["value"] != "pooled":
             lines.setdefault((row["pair"], row["method"]), []).append(row)
     numeric = all(isinstance(p.value, (int, float)) for p in study.points)
     for (pair, method), points in lines.items():

@@ -184,7 +184,7 @@ def _git_out(*args: str) -> str:
 def queue(
     name: str = typer.Argument(..., help=f"one of {', '.join(STUDIES)}"),
     pair: list[str] = PAIR_OPTION,
-    seeds: int = typer.Option(2, min=1, help="seeds per run (trained batched)"),
+    seeds: int = typer.Option(None, min=1, help="seeds per run (trained batched); default: 2, store-draws 5 (the table's)"),
     start: bool = typer.Option(False, help="also start the queue (`dvc queue start -j JOBS`)"),
     jobs: int = typer.Option(1, min=1, help="parallel queue workers with --start (one per free core)"),
     replace: bool = typer.Option(False, help="remove and requeue experiments of this study that exist already"),
@@ -203,6 +203,7 @@ def queue(
         study = _study(name)
         pairs = _pairs(study, pair, params)
         cfg = load_config(params)
+        seeds = seeds or study.default_seeds
         experiments = [(study.experiment_name(point), point_overrides(study, point, pairs, seeds, cfg)) for point in study.points]
         _submit(experiments, params, executor, RayOptions(address, git_remote, dvc_remote, cpus, gpus, retries),
                 replace, dry_run, start, jobs, f"`pearl study report {name}`")
@@ -257,7 +258,7 @@ def report_study(
         if study.name == "task-similarity":
             table = similarity_rows(experiments, study, read_file=git_show)
         else:
-            table = study_table(study, experiments, pairs)
+            table = study_table(study, experiments, pairs, read_file=git_show if study.replication else None)
         found = [experiments[study.experiment_name(p)] for p in study.points if study.experiment_name(p) in experiments]
         if not found:
             raise typer.BadParameter(f"no experiment of study {name!r} found; queue it: pearl study queue {name} --start")

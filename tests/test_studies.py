@@ -13,7 +13,8 @@ import yaml
 from dvc.utils.hydra import apply_overrides
 
 from pipeline.config import load_config
-from pipeline.studies import STUDIES, experiments_from_exp_show, point_overrides, quick_budget, study_table
+from pipeline import stats
+from pipeline.studies import STUDIES, TABLE_CELLS, experiments_from_exp_show, markdown, point_overrides, quick_budget, study_table
 from tests.test_dvc_foundation import BIN, copy_repo, run
 from tests.test_e2e import tiny_profile
 
@@ -104,3 +105,39 @@ def test_queue_a_study_then_report_show_and_diff_it(repo_root, tmp_path, monkeyp
     assert labels and all({"old", "new"} <= set(change) for change in labels.values()), labels
     params = yaml.safe_load((repo / "params.yaml").read_text())
     assert params["cpa"]["cost"] == "euclidean", "queued experiments must leave the workspace's params alone"
+
+
+def test_store_draws_reruns_the_results_table_at_its_own_budget(repo_root, tmp_path):
+    study, base = STUDIES["store-draws"], load_config(repo_root / "params.yaml")
+    table = {(c.labels, c.reward) for c in base.columns}
+    assert {(c.labels, c.reward) for c in TABLE_CELLS} == table  # in step with params.yaml's columns
+    assert [p.value for p in study.points] == [0, 1, 2] and study.default_seeds == 5
+    cfg = overridden_config(repo_root, tmp_path, point_overrides(study, study.points[1], (("faucet-close", "window-open"),), 5, base))
+    assert cfg.seed == 1 and cfg.iql.steps == base.iql.steps and cfg.eval.episodes == base.eval.episodes
+    assert all(run.seeds == 5 for run in cfg.runs.values())
+
+
+def _experiment(rev: str, success: dict[str, list[float]]) -> dict:
+    """A `dvc exp show` entry whose evaluations list their per-seed rates (as a read_file would give them)."""
+    metrics = {f"reports/eval/{name}.json": {"success": rates, "success_mean": sum(rates) / len(rates), "success_std": 0.0,
+                                             "episodes_per_seed": 50} for name, rates in success.items()}
+    return {"rev": rev, "timestamp": rev, "params": {"control": {"seeds": 2}}, "metrics": metrics}
+
+
+def test_store_draws_pools_each_cell_over_the_points_with_points_as_strata():
+    study, pair = STUDIES["store-draws"], ("faucet-close", "window-open")
+    run = TABLE_CELLS[0].run_name(pair)
+    experiments = {"store-draws-0": _experiment("a", {run: [1.0, 1.0], "control-window-open": [0.0, 0.2]}),
+                   "store-draws-1": _experiment("b", {run: [1.0, 1.0], "control-window-open": [0.4, 0.2]})}
+    rows = study_table(study, experiments, (pair,))
+    assert [r["method"] for r in rows if r["value"] == 0][-2:] == ["Ground truth (reference)", "Control (no labels)"]
+    assert all(r.get("missing") for r in rows if r["value"] == 2)  # not run: no pooled contribution
+    pooled = {r["method"]: r for r in rows if r["value"] == "pooled"}
+    assert set(pooled) == {"PT", "Control (no labels)"}  # cells without per-seed rates pool nothing
+    assert pooled["PT"]["success_mean"] == 1.0 and pooled["PT"]["ci95"] == [1.0, 1.0] and pooled["PT"]["points"] == 2
+    control = pooled["Control (no labels)"]
+    assert control["success_mean"] == pytest.approx(0.2) and control["seeds"] == 4
+    strata = [stats.SeedRates((0.0, 0.2), 50), stats.SeedRates((0.4, 0.2), 50)]
+    assert control["ci95"] == pytest.approx(list(stats.interval(strata)))
+    assert control["ci95"][0] < 0.2 < control["ci95"][1]
+    assert "20.0 [" in markdown(study, rows, {}, "") and "(2 points)" in markdown(study, rows, {}, "")
