@@ -248,11 +248,15 @@ def pair_sweep(current: dict, profile: dict, name: str) -> list[tuple[str, list[
 def experiments_from_exp_show(rows: list[dict]) -> dict[str, dict]:
     """Name -> {params, metrics, rev, timestamp} of every experiment in `dvc exp show --json` output.
 
-    When a name appears under several baselines, the newest run wins.
+    When a name appears under several baselines, the newest run wins. Experiments still queued or
+    running (or failed) are left out: until they finish `dvc exp show` lists them with the workspace's
+    or their baseline's metrics, which are not theirs.
     """
     found: dict[str, dict] = {}
     for baseline in rows:
         for group in baseline.get("experiments") or []:
+            if (group.get("executor") or {}).get("state", "success") != "success":
+                continue
             for rev in group.get("revs") or []:
                 data, name = rev.get("data") or {}, rev.get("name")
                 if not name or rev.get("error"):
@@ -350,8 +354,9 @@ def study_table(study: Study, experiments: dict[str, dict], pairs: tuple[Pair, .
 
 def pooled_rows(rows: list[dict]) -> list[dict]:
     """Per (pair, method): the mean over every point's seeds and its 95% stratified bootstrap interval,
-    each point one stratum (its seeds' rates and episodes, as the results table's intervals). Points
-    without per-seed rates are left out, and ``points`` says how many went in."""
+    each point one stratum (its seeds' rates and episodes, as the results table's intervals), and the
+    points' mean label and reward-model accuracies. Points without per-seed rates are left out, and
+    ``points`` says how many went in."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in rows:
         if row.get("success"):
@@ -362,8 +367,14 @@ def pooled_rows(rows: list[dict]) -> list[dict]:
         low, high = stats.interval(strata)
         pooled.append({"pair": pair, "value": "pooled", "experiment": ", ".join(r["experiment"] for r in members),
                        "method": method, "success_mean": stats.point(strata), "ci95": [low, high],
-                       "points": len(members), "seeds": sum(len(r["success"]) for r in members)})
+                       "points": len(members), "seeds": sum(len(r["success"]) for r in members),
+                       **{key: _mean_of(members, key) for key in ("label_accuracy", "reward_oracle_accuracy", "reward_return_pearson")}})
     return pooled
+
+
+def _mean_of(rows: list[dict], key: str) -> float | None:
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return sum(values) / len(values) if values else None
 
 
 def _pct(value) -> str:
@@ -376,7 +387,8 @@ def _success(row: dict) -> str:
     if row["success_mean"] is None:
         return "–"
     if "ci95" in row:  # a pooled row: its interval over the points' seeds
-        return f"{_pct(row['success_mean'])} [{_pct(row['ci95'][0])}, {_pct(row['ci95'][1])}] ({row['points']} points)"
+        points = f"{row['points']} point{'s' if row['points'] != 1 else ''}"
+        return f"{_pct(row['success_mean'])} [{_pct(row['ci95'][0])}, {_pct(row['ci95'][1])}] ({points})"
     return f"{_pct(row['success_mean'])} ± {_pct(row['success_std'])}"
 
 

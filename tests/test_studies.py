@@ -141,3 +141,17 @@ def test_store_draws_pools_each_cell_over_the_points_with_points_as_strata():
     assert control["ci95"] == pytest.approx(list(stats.interval(strata)))
     assert control["ci95"][0] < 0.2 < control["ci95"][1]
     assert "20.0 [" in markdown(study, rows, {}, "") and "(2 points)" in markdown(study, rows, {}, "")
+
+
+def test_experiments_still_queued_or_running_are_not_reported():
+    """`dvc exp show` lists a queued or running experiment with its baseline's (or the workspace's)
+    metrics: a report must not take those for its own."""
+    def group(name, state):
+        data = {"timestamp": "2026-12-24T23:06:24", "params": {"params.yaml": {"data": {"seed": 1}}},
+                "metrics": {"reports/eval/run.json": {"data": {"success_mean": 0.9}}}}
+        executor = None if state is None else {"state": state, "name": "dvc-task"}
+        return {"executor": executor, "name": name, "revs": [{"rev": f"{name}-rev", "name": name, "data": data, "error": None}]}
+
+    shown = [{"rev": "workspace", "experiments": [group("done", "success"), group("ran-directly", None), group("queued", "queued"),
+                                                  group("running", "running"), group("failed", "failed")]}]
+    assert set(experiments_from_exp_show(shown)) == {"done", "ran-directly"}
