@@ -28,13 +28,14 @@ from pipeline.reward import registry as reward_registry
 
 Pair = tuple[str, str]
 
-# at most 3000 IQL steps, 10 final and 5 curve episodes per seed, no video (2-seed IQL: 133-147 s on the Robomimic pairs here, under load)
-QUICK_BUDGET = {"iql.steps": 3000, "eval.episodes": 10, "eval.curve_episodes": 5}
+# at most 3000 x 256 IQL samples (3000 steps at batch 256, 12000 at 64: the cut caps compute, whatever the batch),
+# 10 final and 5 curve episodes per seed, no video (2-seed IQL at 256 x 3000: 133-147 s on the Robomimic pairs, under load)
+QUICK_BUDGET = {"iql.samples": 3000 * 256, "eval.episodes": 10, "eval.curve_episodes": 5}
 
 
 def quick_budget(cfg) -> list[str]:
     """The quick study budget as overrides; it only ever lowers what the profile asks for."""
-    steps = min(cfg.iql.steps, QUICK_BUDGET["iql.steps"])
+    steps = min(cfg.iql.steps, max(1, QUICK_BUDGET["iql.samples"] // cfg.iql.batch_size))
     return [f"iql.steps={steps}", f"iql.eval_interval={min(cfg.iql.eval_interval, steps)}",
             f"eval.episodes={min(cfg.eval.episodes, QUICK_BUDGET['eval.episodes'])}",
             f"eval.curve_episodes={min(cfg.eval.curve_episodes, QUICK_BUDGET['eval.curve_episodes'])}",

@@ -35,6 +35,7 @@ labels:
 
 iql:
   steps: 1000000        # gradient steps, as PT's train_offline.py
+  batch_size: 256       # as IQL's and PT's train_offline.py (quick: 64)
   reward_models: per_seed  # PT's train_offline.py: each run's IQL on its own reward model
   eval_interval: 5000   # as PT's train_offline.py
   matmul_dtype: float32 # the paper's IQL in float32 (quick: auto, bfloat16 where native)

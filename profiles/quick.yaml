@@ -33,9 +33,9 @@ target:                 # target@<task>
     episodes: 236       # 4 + 236 episodes x 500 steps = 120k steps, the paper's PEBBLE budget on window-open / door-close
     start_competence: 0.0
     final_competence: 1.0
-    ramp_fraction: 0.8  # competence ramps over this share of the episodes, then plateaus at final_competence; measured
-                        # on window-open (5 seeds x 10 episodes, 8000 IQL steps): ground truth 66%, constant-reward
-                        # control 16%; with 1.0 (a ramp over the whole run) ground truth 60% at 12k steps, control 0%
+    ramp_fraction: 0.8  # competence ramps over this share of the episodes, then plateaus at final_competence. Window-open,
+                        # IQL 64 x 32000 (5 x 50): ground truth 98.0%, control 31.2%, PT 100%; 0.85 / 0.9 / 1.0: control
+                        # 4.8% at 0.9 and 0% at 1.0, but PT (scripted labels) 9.6 / 92.0 / 0% there. README: Results
     random_hold: 10
     action_noise_std: 0.1
     query_every: 10     # a feedback session every 10 episodes, as PEBBLE at 120k steps
@@ -171,13 +171,14 @@ iql:                    # policy@<run>: IQL, paper Table 4 (Meta-World); all see
   max_weight: 100.0     # exp-advantage weights clipped, as IQL
   dropout: 0.0          # actor dropout (Robomimic: 0.1)
   tau: 0.005            # target-critic Polyak rate
-  # measured on the quick curriculum window-open store (120k steps, 94 of 240 episodes succeed), 5 seeds x 10
-  # episodes: ground truth 66% at 8000 steps (a 12000-step run: 74% at 8k and 12k; tau 0.02: 28%), the
-  # constant-reward control 16%; the ground truth's advantage weights spread slowly (std 0.3 at 2k, 0.6 at 8k).
-  # On the store without a plateau, expectile 0.9 gave 54% at 12k (0.7: 60%). README: how the recipe was chosen.
-  steps: 8000           # gradient steps (PT's code: 1e6); the quick budget
-  batch_size: 256
-  eval_interval: 2000   # learning-curve point every N steps
+  # measured on the quick curriculum window-open store (120k steps, 94 of 240 episodes succeed), 5 seeds x 50
+  # episodes: at batch 256 the ground truth reached 57.6% at 8000 steps and 74.4% at 16000 (advantage-weight std
+  # 0.6 at 8000: near behaviour cloning). README: how the recipe was chosen.
+  steps: 32000          # gradient steps (PT's code: 1e6); the quick budget. Values need updates more than samples:
+  batch_size: 64        # at the samples of 256 x 8000, 64 x 32000 lifted the ground truth from 57.6% to 98.0% (128 x
+                        # 16000: 71.6%; the control 24.0 -> 30.8%). Per sample 1.22x the time in float32, 1.75x with
+                        # bfloat16 products (benchmarks/iql_throughput.py). IQL's code and the paper profile: 256
+  eval_interval: 8000   # learning-curve point every N steps
   normalise_ground_truth: true  # ground-truth rewards x episode_length / (max - min return), as PT/IQL
   reward_models: ensemble_mean  # per_seed: IQL seed s on reward model s (PT); ensemble_mean: every IQL seed on the
                         # mean of the run's 5 normalised models, renormalised (PEBBLE's ensemble reward). Measured on

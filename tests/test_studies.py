@@ -55,6 +55,15 @@ def test_quick_budget_never_raises_a_budget(repo_root, tmp_path):
     assert quick_budget(small)[:3] == ["iql.steps=20", "iql.eval_interval=10", "eval.episodes=2"]
 
 
+def test_quick_budget_caps_samples_not_steps(repo_root, tmp_path):
+    # the cut's compute is steps x batch: 3000 steps at batch 256 and 4x the steps at a quarter of the batch
+    (tmp_path / "wide").mkdir(), (tmp_path / "narrow").mkdir()
+    wide = overridden_config(repo_root, tmp_path / "wide", ["iql.batch_size=256", "iql.steps=8000"])
+    narrow = overridden_config(repo_root, tmp_path / "narrow", ["iql.batch_size=64", "iql.steps=32000"])
+    assert quick_budget(wide)[:2] == ["iql.steps=3000", "iql.eval_interval=3000"]
+    assert quick_budget(narrow)[:2] == ["iql.steps=12000", "iql.eval_interval=8000"]
+
+
 def test_few_shot_points_compare_rpt_on_mixed_labels_with_pt_on_the_oracle_pairs():
     study = STUDIES["few-shot"]
     assert [p.value for p in study.points] == [0, 5, 10, 15, 20]
