@@ -35,7 +35,7 @@ target:                 # target@<task>
     final_competence: 1.0
     ramp_fraction: 0.8  # competence ramps over this share of the episodes, then plateaus at final_competence. Window-open,
                         # IQL 64 x 32000 (5 x 50): ground truth 98.0%, control 31.2%, PT 100%; 0.85 / 0.9 / 1.0: control
-                        # 4.8% at 0.9 and 0% at 1.0, but PT (scripted labels) 9.6 / 92.0 / 0% there. README: Results
+                        # 4.8% at 0.9 and 0% at 1.0, but PT (scripted labels) 9.6 / 92.0 / 0% (seed-0 stores). README
     random_hold: 10
     action_noise_std: 0.1
     query_every: 10     # a feedback session every 10 episodes, as PEBBLE at 120k steps
