@@ -35,7 +35,7 @@ QUICK_BUDGET = {"iql.samples": 3000 * 256, "eval.episodes": 10, "eval.curve_epis
 
 def quick_budget(cfg) -> list[str]:
     """The quick study budget as overrides; it only ever lowers what the profile asks for."""
-    steps = min(cfg.iql.steps, max(1, QUICK_BUDGET["iql.samples"] // cfg.iql.batch_size))
+    steps = min(cfg.iql.steps, QUICK_BUDGET["iql.samples"] // cfg.iql.batch_size)  # >= 11: batch_size <= 65536
     return [f"iql.steps={steps}", f"iql.eval_interval={min(cfg.iql.eval_interval, steps)}",
             f"eval.episodes={min(cfg.eval.episodes, QUICK_BUDGET['eval.episodes'])}",
             f"eval.curve_episodes={min(cfg.eval.curve_episodes, QUICK_BUDGET['eval.curve_episodes'])}",

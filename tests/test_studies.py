@@ -57,7 +57,8 @@ def test_quick_budget_never_raises_a_budget(repo_root, tmp_path):
 
 def test_quick_budget_caps_samples_not_steps(repo_root, tmp_path):
     # the cut's compute is steps x batch: 3000 steps at batch 256 and 4x the steps at a quarter of the batch
-    (tmp_path / "wide").mkdir(), (tmp_path / "narrow").mkdir()
+    for name in ("wide", "narrow"):
+        (tmp_path / name).mkdir()
     wide = overridden_config(repo_root, tmp_path / "wide", ["iql.batch_size=256", "iql.steps=8000"])
     narrow = overridden_config(repo_root, tmp_path / "narrow", ["iql.batch_size=64", "iql.steps=32000"])
     assert quick_budget(wide)[:2] == ["iql.steps=3000", "iql.eval_interval=3000"]
