@@ -3,7 +3,12 @@ compiled (``iql.compile``) and 1 vs S batched seeds, in float32; the FLOPs of on
 the layer shapes; the rate of the (batch x hidden) @ (hidden x hidden) GEMM, 256x256 at the params'
 sizes; and the fraction of that bound each variant reaches. Beside it, the same GEMM as one ``bmm``
 over 2 x S members' own operands (the twin critics' shape in the step), whose operands no longer stay
-in cache between calls as the lone pair's do, and the S-seed step's fraction of that rate. Then the compiled S-seed step with
+in cache between calls as the lone pair's do, and the S-seed step's fraction of that rate. And the step's
+own GEMM calls (recorded from the eager S-seed step: transposed operands, K = batch weight gradients;
+operands that shared memory there share it in the replay) replayed alone, in the same rounds: their
+rate against the bound, and their time as a share of the compiled step's (near 1: the step is its
+GEMMs, and only faster products would raise its fraction; the compiled step may lay operands out
+otherwise than eager, so the share can pass 1). Then the compiled S-seed step with
 bfloat16 products (``iql.matmul_dtype: bfloat16``) against the same float32 bound and against the
 bfloat16 GEMM's rate, measured in the same rounds, where the device runs bfloat16 natively (elsewhere
 only the emulated GEMM's rate is recorded, and ``bfloat16_native`` is false). And ``--runs`` runs of S
@@ -37,6 +42,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import torch
 import typer
@@ -165,6 +171,79 @@ def profile_step(cfg: IQLConfig, seeds: int, steps: int, flops: int, device: str
     }
 
 
+class Operand(NamedTuple):
+    """A recorded GEMM operand: where it lived (its storage's address) and its layout."""
+
+    address: int
+    shape: tuple[int, ...]
+    stride: tuple[int, ...]
+    offset: int
+    dtype: torch.dtype
+
+
+class GemmRecorder:
+    """Records the GEMM calls an eager step dispatches, so that ``replay_seconds`` can time exactly
+    those products alone: the step's own GEMM work (transposed operands, K = batch weight gradients
+    included) with nothing else around it. Operands that shared memory in the step (a weight read by
+    the forward and the backward, an activation by two products, a buffer the allocator handed out
+    again) share it in the replay, so its cache reuse is the step's."""
+
+    OPS = ("aten::mm", "aten::bmm", "aten::addmm", "aten::baddbmm")
+
+    def __init__(self):
+        self.calls: list[tuple] = []
+
+    def record(self, variant: "Variant") -> "GemmRecorder":
+        from torch.utils._python_dispatch import TorchDispatchMode
+
+        calls = self.calls
+
+        def operand(a):
+            if not isinstance(a, torch.Tensor):
+                return a
+            return Operand(a.untyped_storage().data_ptr(), tuple(a.shape), tuple(a.stride()), a.storage_offset(), a.dtype)
+
+        class Mode(TorchDispatchMode):
+            def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+                if func._schema.name in GemmRecorder.OPS:
+                    calls.append((func, [operand(a) for a in args], kwargs or {}))
+                return func(*args, **(kwargs or {}))
+
+        with Mode():
+            variant.time(1)
+        return self
+
+    def flops(self) -> int:
+        """2 x the multiply-adds of the recorded products (the last two operands' dims)."""
+        total = 0
+        for _, args, _ in self.calls:
+            a, b = [x for x in args if isinstance(x, Operand)][-2:]
+            batch = a.shape[0] if len(a.shape) == 3 else 1
+            total += 2 * batch * a.shape[-2] * a.shape[-1] * b.shape[-1]
+        return total
+
+    def replay_seconds(self, steps: int, device: str) -> float:
+        """The recorded calls, ``steps`` times over, on random operands laid out as recorded."""
+        extent: dict[int, tuple[int, torch.dtype]] = {}  # storage address -> elements it must hold, dtype
+        for _, args, _ in self.calls:
+            for x in args:
+                if isinstance(x, Operand):
+                    end = x.offset + 1 + sum((n - 1) * st for n, st in zip(x.shape, x.stride))
+                    extent[x.address] = (max(end, extent.get(x.address, (0,))[0]), x.dtype)
+        memory = {addr: torch.randn(n, device=device).to(dtype) for addr, (n, dtype) in extent.items()}
+        view = lambda x: memory[x.address].as_strided(x.shape, x.stride, x.offset) if isinstance(x, Operand) else x  # noqa: E731
+        prepared = [(func, [view(x) for x in args], kwargs) for func, args, kwargs in self.calls]
+        for func, args, kwargs in prepared:
+            func(*args, **kwargs)
+        _sync(device)
+        start = time.perf_counter()
+        for _ in range(steps):
+            for func, args, kwargs in prepared:
+                func(*args, **kwargs)
+        _sync(device)
+        return time.perf_counter() - start
+
+
 def stage_peak_memory(seeds: int, steps: int) -> dict:
     """Run `pearl policy` on the quick target store in a child process; its peak RSS."""
     if not TARGET.exists():
@@ -208,8 +287,9 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
     batched_runs = f"compiled_{runs}_runs_x_{many}_{fast}"  # runs x seeds members in one model
     if runs > 1:
         variants[batched_runs] = Variant(cfg, runs * seeds, True, device, fast)
+    step_gemms = GemmRecorder().record(variants[f"eager_{many}"])  # the S-seed step's products, float32
     gemm, gemm_bf16, gemm_members, rates, fractions = [], [], [], {k: [] for k in variants}, {k: [] for k in variants}
-    fraction_bf16, fraction_members = [], []
+    fraction_bf16, fraction_members, replay_s, fraction_replay = [], [], [], []
     for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
         gemm.append(gemm_gflops(*gemm_shape, device))
         gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16))
@@ -220,6 +300,8 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         if native:
             fraction_bf16.append(rates[bf16][-1] * flops / 1e9 / gemm_bf16[-1])
         fraction_members.append(rates[f"compiled_{many}"][-1] * flops / 1e9 / gemm_members[-1])
+        replay_s.append(step_gemms.replay_seconds(steps, device) / steps)
+        fraction_replay.append(replay_s[-1] * rates[f"compiled_{many}"][-1] / seeds)  # GEMM time / step time
     same_dtype = bf16 if native else f"compiled_{many}"  # the run batching's baseline: one run, same dtype
     median = lambda xs: statistics.median(xs)  # noqa: E731
     seed_steps = {k: median(v) for k, v in rates.items()}
@@ -245,6 +327,12 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         # GEMM shape, 2 x seeds members' matrices (the twin critics) in one bmm
         f"gemm_gflops_bmm_{2 * seeds}_members": median(gemm_members),
         f"gemm_fraction_{many}_of_bmm_{2 * seeds}_members": median(fraction_members),
+        # the step's own GEMM calls (recorded from the eager S-seed step) replayed alone: their rate is
+        # the most the step could reach with all its other work gone; the fraction, the step time they take
+        f"step_gemms_{many}": {"calls": len(step_gemms.calls), "flops_over_counted": step_gemms.flops() / (seeds * flops),
+                               "gflops": step_gemms.flops() / median(replay_s) / 1e9,
+                               "of_gemm_bound": step_gemms.flops() / median(replay_s) / 1e9 / median(gemm),
+                               "share_of_compiled_step": median(fraction_replay)},
         f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
         # bfloat16 products: the float32 fraction above (gemm_fraction[bf16]) can pass 1; this one is
         # against the bfloat16 GEMM's own rate, the bound that step can reach
