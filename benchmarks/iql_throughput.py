@@ -289,7 +289,7 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         variants[batched_runs] = Variant(cfg, runs * seeds, True, device, fast)
     step_gemms = GemmRecorder().record(variants[f"eager_{many}"])  # the S-seed step's products, float32
     gemm, gemm_bf16, gemm_members, rates, fractions = [], [], [], {k: [] for k in variants}, {k: [] for k in variants}
-    fraction_bf16, fraction_members, replay_s, fraction_replay = [], [], [], []
+    fraction_bf16, fraction_members, replay_s, replay_of_bound, fraction_replay = [], [], [], [], []
     for _ in range(rounds):  # the GEMMs and every variant back to back, so that a fraction shares its round's load
         gemm.append(gemm_gflops(*gemm_shape, device))
         gemm_bf16.append(gemm_gflops(*gemm_shape, device, dtype=torch.bfloat16))
@@ -301,6 +301,7 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
             fraction_bf16.append(rates[bf16][-1] * flops / 1e9 / gemm_bf16[-1])
         fraction_members.append(rates[f"compiled_{many}"][-1] * flops / 1e9 / gemm_members[-1])
         replay_s.append(step_gemms.replay_seconds(steps, device) / steps)
+        replay_of_bound.append(step_gemms.flops() / replay_s[-1] / 1e9 / gemm[-1])
         fraction_replay.append(replay_s[-1] * rates[f"compiled_{many}"][-1] / seeds)  # GEMM time / step time
     same_dtype = bf16 if native else f"compiled_{many}"  # the run batching's baseline: one run, same dtype
     median = lambda xs: statistics.median(xs)  # noqa: E731
@@ -327,11 +328,12 @@ def main(seeds: int = 5, runs: int = 2, steps: int = 30, rounds: int = 5, thread
         # GEMM shape, 2 x seeds members' matrices (the twin critics) in one bmm
         f"gemm_gflops_bmm_{2 * seeds}_members": median(gemm_members),
         f"gemm_fraction_{many}_of_bmm_{2 * seeds}_members": median(fraction_members),
-        # the step's own GEMM calls (recorded from the eager S-seed step) replayed alone: their rate is
-        # the most the step could reach with all its other work gone; the fraction, the step time they take
+        # the step's own GEMM calls (recorded from the eager S-seed step) replayed alone: about the most the
+        # step could reach with all its other work gone (compiled layouts can beat eager's); their time
+        # as a share of the compiled step's
         f"step_gemms_{many}": {"calls": len(step_gemms.calls), "flops_over_counted": step_gemms.flops() / (seeds * flops),
                                "gflops": step_gemms.flops() / median(replay_s) / 1e9,
-                               "of_gemm_bound": step_gemms.flops() / median(replay_s) / 1e9 / median(gemm),
+                               "of_gemm_bound": median(replay_of_bound),
                                "share_of_compiled_step": median(fraction_replay)},
         f"batching_speedup_compiled_{many}": median([b / a for a, b in zip(rates["compiled_1_seed"], rates[f"compiled_{many}"])]),
         # bfloat16 products: the float32 fraction above (gemm_fraction[bf16]) can pass 1; this one is
