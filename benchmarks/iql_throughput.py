@@ -224,13 +224,12 @@ class GemmRecorder:
 
     def replay_seconds(self, steps: int, device: str) -> float:
         """The recorded calls, ``steps`` times over, on random operands laid out as recorded."""
-        extent: dict[int, tuple[int, torch.dtype]] = {}  # storage address -> elements it must hold, dtype
-        for _, args, _ in self.calls:
-            for x in args:
-                if isinstance(x, Operand):
-                    end = x.offset + 1 + sum((n - 1) * st for n, st in zip(x.shape, x.stride))
-                    extent[x.address] = (max(end, extent.get(x.address, (0,))[0]), x.dtype)
-        memory = {addr: torch.randn(n, device=device).to(dtype) for addr, (n, dtype) in extent.items()}
+        extent: dict[int, int] = {}  # storage address -> elements it must hold
+        dtypes: dict[int, torch.dtype] = {}
+        for x in (x for _, args, _ in self.calls for x in args if isinstance(x, Operand)):
+            end = x.offset + 1 + sum((n - 1) * st for n, st in zip(x.shape, x.stride))
+            extent[x.address], dtypes[x.address] = max(end, extent.get(x.address, 0)), x.dtype
+        memory = {addr: torch.randn(n, device=device).to(dtypes[addr]) for addr, n in extent.items()}
         view = lambda x: memory[x.address].as_strided(x.shape, x.stride, x.offset) if isinstance(x, Operand) else x  # noqa: E731
         prepared = [(func, [view(x) for x in args], kwargs) for func, args, kwargs in self.calls]
         for func, args, kwargs in prepared:

@@ -7,7 +7,7 @@ table's) and sets the axis value with ``-S`` overrides, so one queued experiment
 cells that the study compares; the stages it shares with other experiments (source, target, label
 sets) come from DVC's run cache.
 
-The quick profile adds ``QUICK_BUDGET`` (half the IQL steps, fewer evaluation episodes, no videos)
+The quick profile adds :func:`quick_budget` (IQL capped at ``QUICK_IQL_SAMPLES``, fewer evaluation episodes, no videos)
 so that every study fits a 2-core machine; the paper profile runs the same experiments at full size on the
 paper's task pairs. A replication study (``store-draws``) is the exception: it reruns the results
 table's own cells at the profile's budget under other values of ``seed`` (new source and target data,
@@ -30,12 +30,13 @@ Pair = tuple[str, str]
 
 # at most 3000 x 256 IQL samples (3000 steps at batch 256, 12000 at 64: the cut caps compute, whatever the batch),
 # 10 final and 5 curve episodes per seed, no video (2-seed IQL at 256 x 3000: 133-147 s on the Robomimic pairs, under load)
-QUICK_BUDGET = {"iql.samples": 3000 * 256, "eval.episodes": 10, "eval.curve_episodes": 5}
+QUICK_IQL_SAMPLES = 3000 * 256  # IQL steps x batch_size
+QUICK_BUDGET = {"eval.episodes": 10, "eval.curve_episodes": 5}
 
 
 def quick_budget(cfg) -> list[str]:
     """The quick study budget as overrides; it only ever lowers what the profile asks for."""
-    steps = min(cfg.iql.steps, QUICK_BUDGET["iql.samples"] // cfg.iql.batch_size)  # >= 11: batch_size <= 65536
+    steps = min(cfg.iql.steps, QUICK_IQL_SAMPLES // cfg.iql.batch_size)  # >= 11: batch_size <= 65536
     return [f"iql.steps={steps}", f"iql.eval_interval={min(cfg.iql.eval_interval, steps)}",
             f"eval.episodes={min(cfg.eval.episodes, QUICK_BUDGET['eval.episodes'])}",
             f"eval.curve_episodes={min(cfg.eval.curve_episodes, QUICK_BUDGET['eval.curve_episodes'])}",
