@@ -33,7 +33,7 @@ target:                 # target@<task>
     episodes: 236       # 4 + 236 episodes x 500 steps = 120k steps, the paper's PEBBLE budget on window-open / door-close
     start_competence: 0.0
     final_competence: 1.0 # 0.95 / 0.9: control 21.2 / 0.8% (seed-0 store), but on the seed-1 store ground truth
-                        # 72.0 / 75.6% and PT 13.6 / 61.6% (README: how the data recipe was chosen)
+                        # 72.0 / 75.6% and PT 13.6 / 61.6%; 0.975: control 51.6 / 40.8% (stores 0 / 1) (README: how the data recipe was chosen)
     ramp_fraction: 0.8  # competence ramps over this share of the episodes, then plateaus at final_competence. Window-open,
                         # IQL 64 x 32000 (5 x 50): ground truth 98.0%, control 31.2%, PT 100%; 0.85 / 0.9 / 1.0: control
                         # 4.8% at 0.9 and 0% at 1.0, but PT (scripted labels) 9.6 / 92.0 / 0% (seed-0 stores). README
