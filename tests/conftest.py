@@ -60,6 +60,21 @@ def tiny_config(**overrides) -> Config:
     return parse_config(tiny_params(**overrides), origin="tiny config (profiles/quick.yaml + overrides)")
 
 
+def oracle_pairs(arrays: dict, attrs: dict, count: int, seed: int = 0):
+    """``count`` random distinct pairs of a target store's segments and their scripted labels:
+    ``(first, second, oracle)``, as a labels stage would write them."""
+    import numpy as np
+
+    from pipeline.labels.teacher import pair_labels
+
+    starts = arrays["segment_start"][:, None] + np.arange(attrs["segment_length"])
+    returns = arrays["rewards"][starts].sum(-1)
+    rng = np.random.default_rng(seed)
+    first = rng.integers(0, len(returns), count)
+    second = (first + rng.integers(1, len(returns), count)) % len(returns)
+    return first, second, pair_labels(returns[first], returns[second])
+
+
 @pytest.fixture
 def tiny_cfg() -> Config:
     return tiny_config()

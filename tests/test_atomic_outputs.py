@@ -20,8 +20,7 @@ import yaml
 from pipeline.artifacts import read_store, target_fingerprint, write_store
 from pipeline.atomic import atomic_dir, atomic_file, atomic_write_text, clean_leftovers, sweep_leftovers
 from pipeline.collect.scripted import collect_scripted
-from pipeline.labels.teacher import pair_labels
-from tests.conftest import tiny_config, tiny_params
+from tests.conftest import oracle_pairs, tiny_config, tiny_params
 
 PEARL = str(Path(sys.executable).with_name("pearl"))
 KILLED = -signal.SIGKILL
@@ -66,12 +65,7 @@ def work(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("atomic")
     arrays, attrs = collect_scripted("window-open", tiny_config().target, seed=0)
     target = read_store(write_store(root / "data/target/window-open.zarr", "target", arrays, attrs), "target")
-    length = attrs["segment_length"]
-    returns = arrays["rewards"][arrays["segment_start"][:, None] + np.arange(length)].sum(-1)
-    rng = np.random.default_rng(0)
-    first = rng.integers(0, len(returns), 40)
-    second = (first + rng.integers(1, len(returns), 40)) % len(returns)
-    oracle = pair_labels(returns[first], returns[second])
+    first, second, oracle = oracle_pairs(arrays, attrs, 40)
     write_store(root / "data/labels/l.zarr", "labels", {
         "first": first, "second": second, "label": oracle, "raw_score": oracle, "oracle_label": oracle},
         {"method": "scripted", "source_task": "faucet-close", "target_task": "window-open",

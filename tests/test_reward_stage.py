@@ -12,10 +12,9 @@ from typer.testing import CliRunner
 
 from pipeline.artifacts import read_store, target_fingerprint, write_store
 from pipeline.collect.scripted import collect_scripted
-from pipeline.labels.teacher import pair_labels
 from pipeline.reward.transformer import load_checkpoint
 from stages.cli import app
-from tests.conftest import tiny_config, tiny_params
+from tests.conftest import oracle_pairs, tiny_config, tiny_params
 
 TINY_REWARD = {"pt": {"embed_dim": 16, "num_heads": 2, "pref_attn_dim": 8, "epochs": 3, "batch_size": 32,
                       "lr": 1.0e-3, "relabel_batch": 64, "threads": 1}, "rpt": {"eta": 10.0}}
@@ -28,12 +27,7 @@ def stores(tmp_path_factory) -> tuple[Path, Path, Path]:
     cfg = tiny_config()
     arrays, attrs = collect_scripted("window-open", cfg.target, seed=0)
     target = write_store(root / "target.zarr", "target", arrays, attrs)
-    length = attrs["segment_length"]
-    returns = arrays["rewards"][arrays["segment_start"][:, None] + np.arange(length)].sum(-1)
-    rng = np.random.default_rng(0)
-    first = rng.integers(0, len(returns), 40)
-    second = (first + rng.integers(1, len(returns), 40)) % len(returns)
-    oracle = pair_labels(returns[first], returns[second])
+    first, second, oracle = oracle_pairs(arrays, attrs, 40)
     label = oracle.copy()
     label[:4] = 1 - label[:4]  # a few wrong labels, as a transferred label set has
     labels = write_store(root / "labels.zarr", "labels", {
