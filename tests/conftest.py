@@ -6,9 +6,12 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from pipeline.artifacts import Store, segment_steps
 from pipeline.config import Config, load_params, parse_config
+from pipeline.labels.teacher import pair_labels
 from pipeline.profiles import merge_params
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,15 +63,10 @@ def tiny_config(**overrides) -> Config:
     return parse_config(tiny_params(**overrides), origin="tiny config (profiles/quick.yaml + overrides)")
 
 
-def oracle_pairs(arrays: dict, attrs: dict, count: int, seed: int = 0):
+def oracle_pairs(target: Store, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``count`` random distinct pairs of a target store's segments and their scripted labels:
     ``(first, second, oracle)``, as a labels stage would write them."""
-    import numpy as np
-
-    from pipeline.labels.teacher import pair_labels
-
-    starts = arrays["segment_start"][:, None] + np.arange(attrs["segment_length"])
-    returns = arrays["rewards"][starts].sum(-1)
+    returns = target["rewards"][segment_steps(target)].sum(-1)
     rng = np.random.default_rng(seed)
     first = rng.integers(0, len(returns), count)
     second = (first + rng.integers(1, len(returns), count)) % len(returns)

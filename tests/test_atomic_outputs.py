@@ -65,7 +65,7 @@ def work(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("atomic")
     arrays, attrs = collect_scripted("window-open", tiny_config().target, seed=0)
     target = read_store(write_store(root / "data/target/window-open.zarr", "target", arrays, attrs), "target")
-    first, second, oracle = oracle_pairs(arrays, attrs, 40)
+    first, second, oracle = oracle_pairs(target, 40)
     write_store(root / "data/labels/l.zarr", "labels", {
         "first": first, "second": second, "label": oracle, "raw_score": oracle, "oracle_label": oracle},
         {"method": "scripted", "source_task": "faucet-close", "target_task": "window-open",

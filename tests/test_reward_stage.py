@@ -27,13 +27,14 @@ def stores(tmp_path_factory) -> tuple[Path, Path, Path]:
     cfg = tiny_config()
     arrays, attrs = collect_scripted("window-open", cfg.target, seed=0)
     target = write_store(root / "target.zarr", "target", arrays, attrs)
-    first, second, oracle = oracle_pairs(arrays, attrs, 40)
+    store = read_store(target, "target")
+    first, second, oracle = oracle_pairs(store, 40)
     label = oracle.copy()
     label[:4] = 1 - label[:4]  # a few wrong labels, as a transferred label set has
     labels = write_store(root / "labels.zarr", "labels", {
         "first": first, "second": second, "label": label, "raw_score": label, "oracle_label": oracle},
         {"method": "scripted", "source_task": "faucet-close", "target_task": "window-open",
-         "target_fingerprint": target_fingerprint(read_store(target, "target"))})
+         "target_fingerprint": target_fingerprint(store)})
     params = root / "params.yaml"
     params.write_text(yaml.safe_dump(tiny_params(**TINY_REWARD)))
     return target, labels, params
