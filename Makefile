@@ -3,7 +3,8 @@ PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 export PATH := $(abspath $(BIN)):$(PATH)
-# CPU torch on this machine; GPU users: make TORCH_SPEC="torch" (or install their CUDA build first)
+# CPU torch on this machine; GPU users: make TORCH_SPEC="torch" on a fresh clone (read only while .venv
+# has no torch), or install their CUDA build into .venv first
 TORCH_SPEC ?= torch==2.13.0
 
 .PHONY: setup osmesa run test bench clean-venv
@@ -34,7 +35,8 @@ TEST_WORKERS ?= 2
 test: setup osmesa
 	pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=10
 
-bench: setup
+bench: setup  # issue 14's IQL throughput benchmark, then collection throughput; the others: python benchmarks/<name>.py
+	python benchmarks/iql_throughput.py
 	python benchmarks/collection_throughput.py
 
 clean-venv:

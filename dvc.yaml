@@ -30,6 +30,8 @@ stages:
       - stages/validate.py
       - pipeline/runners/__init__.py  # the stage runners (pipeline/runners): the stage's IO and orchestration
       - pipeline/runners/validate.py
+      - pipeline/report.py  # the report's column names (no two table columns may share one)
+      - pipeline/stats.py
     params:
       - params.yaml:        # every key
     outs:
@@ -122,13 +124,13 @@ stages:
       - robomimic         # read for Robomimic tasks only
     outs:
       - data/target/${item.task}.zarr
-    plots:                # PEBBLE learning curve (header only with the scripted collector)
+    plots:                # PEBBLE learning curve (header only unless the collector is pebble)
       - reports/pebble/${item.task}.tsv:
           cache: false
           x: step
           y: success_rate
 
-  labels:               # labels@<source>-<target>-<method>: scripted | similarity | cpa | cpa_fused | noisy | mixed
+  labels:               # labels@<source>-<target>-<method>: a method of pipeline/labels/registry.py
     matrix:
       source: ${sources}
       target: ${targets}
@@ -384,6 +386,7 @@ stages:
       - pipeline/rl/nets.py
       - pipeline/video.py
     params:
+      - iql.threads  # evaluation's torch threads (pipeline/runners/evaluate.py)
       - device
       - eval
       - video
@@ -423,6 +426,7 @@ stages:
         - pipeline/rl/nets.py
         - pipeline/video.py
       params:
+        - iql.threads  # evaluation's torch threads (pipeline/runners/evaluate.py)
         - device
         - eval
         - video
@@ -543,6 +547,7 @@ stages:
       - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
       - pipeline/video.py
     params:
+      - iql.threads  # evaluation's torch threads (pipeline/runners/evaluate.py)
       - seed
       - device
       - ipl
@@ -601,6 +606,7 @@ stages:
         - pipeline/malloc.py   # glibc malloc tuning (each update re-allocates its activations)
         - pipeline/video.py
       params:
+        - iql.threads  # evaluation's torch threads (pipeline/runners/evaluate.py)
         - seed
         - device
         - ipl

@@ -13,10 +13,10 @@ from __future__ import annotations
 import itertools
 import re
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Callable, Literal, get_args, get_origin
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, Field, ValidationError, create_model, field_validator, model_validator
 
 from pipeline.labels import registry as label_registry  # light: pydantic only, its builders are strings
 from pipeline.schema import Section
@@ -191,11 +191,13 @@ class TargetConfig(Section):
         c = self.curriculum
         sessions = len(c.session_ends())
         per_session = -(-self.num_segments // (2 * sessions)) * 2
-        windows = min(c.query_window, c.random_episodes + c.query_every) * (self.episode_length - self.segment_length + 1)
+        episodes = min(c.query_window, c.session_ends()[0])  # the first session sees the fewest episodes
+        windows = episodes * (self.episode_length - self.segment_length + 1)
         if per_session > windows:
             raise ValueError(f"num_segments={self.num_segments} needs {per_session} segments per session ({sessions} "
-                             f"sessions), but the first session's {c.query_window}-episode window holds {windows} distinct "
-                             f"{self.segment_length}-step windows; lower it or raise curriculum.query_window/query_every")
+                             f"sessions), but the first session's {episodes} episodes hold {windows} distinct "
+                             f"{self.segment_length}-step windows; lower it or raise curriculum.query_window/query_every "
+                             "(or curriculum.episodes when it is below query_every: then one session, at the end)")
 
 
 class RobomimicConfig(Section):
@@ -275,8 +277,6 @@ class PTConfig(Section):
 class RPTConfig(Section):
     """Robust PT (paper Eq. 7-10): Gaussian per-step rewards, sampled-reward CE and an entropy floor."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False, populate_by_name=True)
-
     lambda_: float = Field(alias="lambda", ge=0.0, le=1000.0, description="weight of the sampled-reward CE")
     alpha: float = Field(ge=0.0, le=1000.0, description="weight of the entropy floor")
     eta: float = Field(ge=-1.0e6, le=1.0e6, description="entropy margin (nats)")
@@ -297,6 +297,16 @@ class SemiConfig(Section):
     unlabeled_batch: int = Field(ge=1, le=65536, description="unlabelled pairs drawn per step")
 
 
+def _positive_widths(widths: tuple[int, ...]) -> tuple[int, ...]:
+    bad = [w for w in widths if w < 1]
+    if bad:
+        raise ValueError(f"every layer width must be at least 1, got {bad}")
+    return widths
+
+
+Widths = Annotated[tuple[int, ...], Field(min_length=1), AfterValidator(_positive_widths)]  # the hidden layers of an MLP
+
+
 class IQLSuiteOverride(Section):
     """IQL settings that differ for one benchmark suite (paper Table 4: Robomimic uses beta 0.5 and
     actor dropout 0.1); a key left null keeps the shared value."""
@@ -310,7 +320,7 @@ class IQLConfig(Section):
     a run trains in one batched model (pipeline/rl/iql.py). The shared values are Meta-World's;
     ``robomimic`` overrides some of them when the target is a Robomimic task (:meth:`for_task`)."""
 
-    hidden: tuple[int, ...] = Field(min_length=1, description="actor, critic and value MLP widths")
+    hidden: Widths = Field(description="actor, critic and value MLP widths")
     learning_rate: float = Field(gt=0.0, le=1.0, description="Adam, all three networks")
     actor_schedule: Literal["cosine", "constant"] = Field(description="IQL decays the actor's rate to 0 over `steps`")
     discount: float = Field(ge=0.0, le=1.0)
@@ -348,7 +358,7 @@ class IPLConfig(Section):
     reward model; r = Q(s, a) - gamma V(s') is fit to the label pairs (Bradley-Terry) with a
     chi-squared penalty on r. Paper values: the IPL repo's configs/metaworld/ipl_iql.yaml."""
 
-    hidden: tuple[int, ...] = Field(min_length=1, description="actor, critic and value MLP widths")
+    hidden: Widths = Field(description="actor, critic and value MLP widths")
     learning_rate: float = Field(gt=0.0, le=1.0, description="Adam, all three networks")
     actor_schedule: Literal["cosine", "constant"] = Field(description="IPL keeps the actor's rate constant")
     discount: float = Field(ge=0.0, le=1.0)
@@ -662,7 +672,41 @@ class Config(Section):
                 enough = next(n for n in itertools.count(2) if n - heldout_pairs(n, fraction) >= 1)
                 raise ValueError(f"{key} = {count} leaves no pair to train a reward model on after holding out "
                                  f"pt.holdout_fraction = {fraction} of them: need at least {enough}")
+        used = {f"labels.num_labels_by_target.{t}" if t in self.labels.num_labels_by_target else "labels.num_labels":
+                self.labels.count_for(t) for t in self.targets}
+        for method in self.labels.methods:  # mixed, few_shot_oracle: the oracle labels are drawn from the set
+            oracle = getattr(getattr(self.labels, method), "oracle_labels", None)
+            for key, count in used.items():
+                if oracle is not None and oracle > count:
+                    raise ValueError(f"labels.{method}.oracle_labels = {oracle} exceeds {key} = {count}, the labels of the set")
         return self
+
+    @model_validator(mode="after")
+    def _rollouts_hold_a_segment(self) -> "Config":
+        length = self.target.segment_length
+        for method in self.labels.methods:  # random_prior, cpa_rank: anchor segments are cut from the random rollouts
+            rollout = getattr(getattr(self.labels, method), "rollout_length", None)
+            if rollout is not None and rollout < length:
+                raise ValueError(f"labels.{method}.rollout_length = {rollout} is shorter than target.segment_length = "
+                                 f"{length}: its random rollouts must hold a whole segment")
+        return self
+
+
+def report_column_clashes(cfg: Config, column_for: Callable[[str, str, str], str]) -> list[str]:
+    """``<key>: <why>`` of every table column that renders to an earlier one's report column name
+    (pipeline/report.py keys its cells on (pair, column name): one would silently hide the other).
+    ``column_for`` is pipeline.report.column_for, passed in: it reads the reward registry, which the
+    schema must not import (see pipeline/runners/validate.py), so the validate stage runs this check."""
+    seen: dict[str, str] = {}
+    bad = []
+    for group, columns in (("columns", cfg.columns), ("ipl_columns", cfg.ipl_columns)):
+        for i, c in enumerate(columns):
+            name = column_for(c.labels, c.reward, c.policy)
+            if name in seen:
+                bad.append(f"{group}.{i}: labels {c.labels!r}, reward {c.reward!r} gives the report column {name!r}, "
+                           f"as {seen[name]} does; drop one of them")
+            seen.setdefault(name, f"{group}.{i}")
+    return bad
 
 
 def _format_errors(err: ValidationError, origin: str) -> str:
@@ -677,7 +721,7 @@ def _format_errors(err: ValidationError, origin: str) -> str:
         key = ".".join(str(p) for p in item["loc"]) or "<top level>"
         if item["type"] == "extra_forbidden":
             parent = _section_at(item["loc"][:-1])
-            allowed = ", ".join(parent.model_fields) if parent else "?"
+            allowed = (", ".join(f.alias or name for name, f in parent.model_fields.items()) or "none") if parent else "?"
             lines.append(f"  {key}: unknown key (allowed here: {allowed})")
             continue
         if not item["loc"] or isinstance(item.get("input"), dict):  # a cross-field check: it names the keys itself
@@ -688,15 +732,17 @@ def _format_errors(err: ValidationError, origin: str) -> str:
 
 
 def _section_at(loc: tuple) -> type[BaseModel] | None:
-    """The model class that a location path points into, for 'allowed keys' hints."""
-    model: type[BaseModel] = Config
+    """The model class that a location path points into, for 'allowed keys' hints: a path steps into
+    a section by its YAML key (alias or name), into a tuple, list or dict by index or key."""
+    node: Any = Config
     for part in loc:
-        field = model.model_fields.get(str(part))
-        annotation = getattr(field, "annotation", None)
-        if not (isinstance(annotation, type) and issubclass(annotation, BaseModel)):
+        if isinstance(node, type) and issubclass(node, BaseModel):
+            node = next((f.annotation for name, f in node.model_fields.items() if (f.alias or name) == part), None)
+        elif get_origin(node) in (tuple, list, dict):  # tuple[X, ...], list[X], dict[K, X]: X
+            node = get_args(node)[-1 if get_origin(node) is dict else 0]
+        else:
             return None
-        model = annotation
-    return model
+    return node if isinstance(node, type) and issubclass(node, BaseModel) else None
 
 
 def _tuples(value: Any) -> Any:

@@ -18,8 +18,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from pipeline.artifacts import read_store, write_store
-from pipeline.config import Config, parse_config
+from pipeline.artifacts import ArtifactError, read_store, write_store
+from pipeline.config import Config, parse_config, to_params
 from pipeline.labels.pairs import prepare
 
 METAWORLD_PAIRS = tuple((s, t) for s in ("button-press", "faucet-close")
@@ -63,18 +63,39 @@ def variant_config(cfg: Config, method: str, overrides: dict) -> Config:
     return parse_config(data, origin=f"variant of {method}")
 
 
-def _store(path: Path, kind: str, make: Callable[[], tuple[dict, dict]]):
+def _store(path: Path, kind: str, make: Callable[[], tuple[dict, dict]], cfg: Config):
     if not path.exists():
         arrays, attrs = make()
         write_store(path, kind, arrays, attrs)
-    return read_store(path, kind)
+    store = read_store(path, kind)
+    stale = stale_params(store.attrs.get("params", {}), cfg)
+    if stale:
+        raise ArtifactError(f"{path}: cached {kind} store was collected with other params ({', '.join(stale)}); "
+                         "delete it or pass another --data-dir")
+    return store
+
+
+def stale_params(recorded: dict, cfg: Config) -> list[str]:
+    """The keys of a store's recorded params (``attrs["params"]``: seed and the sections its
+    collector read) whose values differ from ``cfg``'s, flattened to dotted names."""
+    def flat(value, prefix: str) -> dict[str, Any]:
+        if isinstance(value, dict):
+            return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}.{key}").items()}
+        return {prefix: value}
+
+    stale = []
+    for section, value in recorded.items():
+        current = cfg.seed if section == "seed" else to_params(getattr(cfg, section))
+        old, new = flat(json.loads(json.dumps(value)), section), flat(json.loads(json.dumps(current)), section)
+        stale += sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
+    return stale
 
 
 def source_store(task: str, cfg: Config, folder: Path):
     """The task's source store in ``folder``, collected by its suite (as the source stage) if missing."""
     from pipeline.suites.collect import collect_source
 
-    return _store(folder / "source" / f"{task}.zarr", "source", lambda: collect_source(task, cfg))
+    return _store(folder / "source" / f"{task}.zarr", "source", lambda: collect_source(task, cfg), cfg)
 
 
 def target_store(task: str, cfg: Config, recipe: str, folder: Path, plan: HarnessPlan):
@@ -85,7 +106,7 @@ def target_store(task: str, cfg: Config, recipe: str, folder: Path, plan: Harnes
     from pipeline.suites.collect import collect_target
 
     out = folder / "target" / f"{task}.zarr"
-    return _store(out, "target", lambda: collect_target(task, cfg, out, data_dir=folder))
+    return _store(out, "target", lambda: collect_target(task, cfg, out, data_dir=folder), cfg)
 
 
 def label_row(method: str, source, target, cfg: Config, recipe: str, problems) -> dict:

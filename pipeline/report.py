@@ -68,8 +68,11 @@ class RunResult:
 
 
 def column_for(labels: str, reward: str, policy: str) -> str:
-    fallback = f"{reward_registry.title(reward)}+{registry.get(labels).column}" if labels in registry.METHODS else f"{reward}+{labels}"
-    return METHOD_COLUMNS.get((labels, reward, policy), fallback)
+    if labels not in registry.METHODS:
+        return METHOD_COLUMNS.get((labels, reward, policy), f"{reward}+{labels}")
+    title, part = reward_registry.title(reward), registry.get(labels).column
+    joined = title if not part else title + (part if part.startswith(" ") else f"+{part}")
+    return METHOD_COLUMNS.get((labels, reward, policy), joined)
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

@@ -44,6 +44,17 @@ class SeedRates:
     rates: tuple[float, ...]
     episodes: int | None = None
 
+    def __post_init__(self):
+        if not self.rates:
+            raise ValueError("SeedRates: no seeds")
+        if not np.isfinite(self.rates).all():
+            raise ValueError(f"SeedRates: every seed's score must be finite, got {list(self.rates)}")
+        if self.episodes is not None:  # rates redrawn from their episodes
+            if self.episodes < 1:
+                raise ValueError(f"SeedRates: episodes must be >= 1 (None: exact scores), got {self.episodes}")
+            if not all(0.0 <= r <= 1.0 for r in self.rates):
+                raise ValueError(f"SeedRates: success rates over episodes must lie in [0, 1], got {list(self.rates)}")
+
 
 def mean(scores: np.ndarray) -> np.ndarray:
     return np.mean(scores, axis=-1)
@@ -70,7 +81,8 @@ def bootstrap_scores(strata: Sequence[SeedRates], resamples: int = RESAMPLES, se
 
 def interval(strata: Sequence[SeedRates], statistic: Statistic = mean, confidence: float = CONFIDENCE,
              resamples: int = RESAMPLES, seed: int = BOOTSTRAP_SEED) -> tuple[float, float]:
-    """Percentile interval of ``statistic`` over the pooled seeds of every stratum."""
+    """Percentile interval of ``statistic`` over the pooled seeds of every stratum (as rliable pools
+    runs across tasks: a stratum weighs by its seed count, equal where every cell has the same seeds)."""
     values = statistic(bootstrap_scores(strata, resamples, seed))
     tail = 100 * (1 - confidence) / 2
     low, high = np.percentile(values, [tail, 100 - tail])

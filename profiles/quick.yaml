@@ -6,7 +6,7 @@ profile: quick
 seed: 0
 device: auto            # auto = CUDA when present, else CPU
 
-# DVC matrix axes (flat lists of Meta-World v3 task names)
+# DVC matrix axes (flat lists of task names: Meta-World v3 and Robomimic)
 sources: [faucet-close]
 targets: [window-open]
 
@@ -114,7 +114,7 @@ cpa:                    # Cross-task Preference Alignment; also the pair samplin
   max_failure_fraction: 0.5
 
 labels:                 # labels@<source>-<target>-<method>
-  methods: [scripted, similarity, cpa, cpa_fused, random_prior, cpa_rank]   # DVC matrix axis (also: noisy, mixed, few_shot_oracle)
+  methods: [scripted, similarity, cpa, cpa_fused, random_prior, cpa_rank]   # DVC matrix axis (also: noisy, mixed, few_shot_oracle, proximity_prior)
   num_labels: 100       # labels per set
   num_labels_by_target: {}
   scripted: {}          # the oracle: ground-truth segment returns, 1 = second preferred, ties 0.5
@@ -134,13 +134,14 @@ labels:                 # labels@<source>-<target>-<method>
     anchor_episodes: 4  # uniform-random episodes of the target env (own seed stream)
     rollout_length: 500
     anchor_segments: 64
-    knn_k: 5            # novelty = mean over a segment's steps of the distance to the 5th nearest random state
+    knn_k: 6            # novelty = mean over a segment's steps of the distance to the 6th nearest random state
+                        # (the harness rows' "knn_k 5" counted from 0: the same 6th neighbour)
     state_stride: 5     # every 5th random state is a reference
   cpa_rank:             # beyond the paper: anchored fused GW + rank aggregation (pipeline/labels/rank.py)
     anchor_episodes: 4
     rollout_length: 500
     anchor_segments: 64
-    knn_k: 5
+    knn_k: 6
     state_stride: 5
     batch_size: 16      # N target segments per GW problem (label-accuracy harness, mean of 8 pairs x 3 seeds:
                         # 8 -> 16 took curriculum 80.9 -> 82.8, scripted 85.6 -> 87.7; 32: 82.1)
@@ -219,7 +220,7 @@ ipl:                    # ipl@<run>: Inverse Preference Learning, IQL variant (n
   chi2_replay_weight: 0.5   # IPL: offline vs segment transitions in the chi^2 term
   value_replay_weight: 0.5  # IPL: ... in the value's expectile loss
   policy_replay_weight: 0.5 # IPL: ... in the actor's AWR loss
-  steps: 6000           # IPL: 200000; quick: IQL's quick budget
+  steps: 6000           # IPL: 200000; quick: IQL's earlier quick budget (6000 x 256)
   batch_size: 256       # offline transitions per step (IPL replay batch_size)
   feedback_batch_size: 16   # label pairs per step (IPL feedback batch_size)
   segment_subsample: 16     # random crop of each labelled segment (IPL subsample_size; segments of 25 there)
@@ -255,7 +256,7 @@ pt:                     # reward@<run>: Preference Transformer (paper Table 3), 
   batch_size: 256
   epochs: 80            # 100 labels -> 1 step per epoch; 40 underfit (RPT on the quick pair's cpa_rank labels: train-label
                         # acc 0.80 at 40, 0.86 at 80; all-pairs oracle acc 0.713 -> 0.758, return Pearson 0.586 -> 0.656)
-  lr: 1.0e-3            # paper: 1e-4 over thousands of steps; 40 steps need a larger rate
+  lr: 1.0e-3            # paper: 1e-4 over thousands of steps; 80 steps need a larger rate
   weight_decay: 1.0e-4
   betas: [0.9, 0.99]
   warmup_fraction: 0.1  # linear warm-up, then cosine decay to 0

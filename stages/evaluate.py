@@ -15,7 +15,7 @@ def evaluate(
     video: Path = typer.Option(None, "--video", help="rollout video (default reports/videos/<run>.<video.format>); only if video.enabled"),
     params: Path = PARAMS_OPTION,
 ) -> None:
-    """Roll out every seed's deterministic policy for eval.episodes seeded episodes (params: device, eval, video)."""
+    """Roll out every seed's deterministic policy for eval.episodes seeded episodes (params: device, eval, video, iql.threads)."""
     with friendly_errors():
         from pipeline.runners.evaluate import EvaluatePaths, run
 

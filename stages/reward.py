@@ -19,7 +19,7 @@ def reward(
     params: Path = PARAMS_OPTION,
 ) -> None:
     """Train the reward model of a run and relabel the target's offline dataset (params: seed, device,
-    pt; rpt for --model rpt; semi for --model pt_semi)."""
+    pt; rpt for --model rpt; pt_semi for --model pt_semi)."""
     with friendly_errors():
         from pipeline.reward.registry import names as reward_models  # the registry imports no torch
 

@@ -294,7 +294,7 @@ def label_accuracy(
     pair: list[str] = typer.Option(None, "--pair", help="source:target (repeatable); default: the 8 Meta-World paper pairs"),
     variant: list[str] = typer.Option(None, "--variant", help="NAME=METHOD:key=value[;key=value]: a method with "
                                       "overridden labels.<METHOD> knobs, reported as row NAME (repeatable)"),
-    data_dir: Path = typer.Option(Path("data/label-accuracy"), help="cache of the collected stores (delete after a collector change)"),
+    data_dir: Path = typer.Option(Path("data/label-accuracy"), help="cache of the collected stores (one collected with other params is refused: delete it or use another folder)"),
     out: Path = typer.Option(Path("reports/studies/label-accuracy"), help="writes <out>.md and <out>.json"),
     append: bool = typer.Option(False, help="keep the rows of an existing <out>.json, replacing those measured again"),
     data_tag: str = typer.Option("", help="appended to each row's data recipe, e.g. '-ramp0.5' for a curriculum variant in --params"),

@@ -13,7 +13,7 @@ def target(
     task: str = typer.Argument(..., help="task of any suite, e.g. window-open (Meta-World v3) or lift-mh (Robomimic)"),
     out: Path = typer.Option(None, help="output store (default data/target/<task>.zarr)"),
     curve: Path = typer.Option(None, help="PEBBLE learning curve TSV (pebble default: reports/pebble/<task>.tsv; "
-                               "given with the scripted collector, a header-only file so DVC finds the plot)"),
+                               "given with another collector, a header-only file so DVC finds the plot)"),
     params: Path = PARAMS_OPTION,
 ) -> None:
     """Collect the target offline dataset of TASK with the collector its suite's params select (params:

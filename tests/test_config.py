@@ -8,9 +8,12 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.config import Config, ConfigError, cross_suite, load_config, parse_config
+from pipeline.config import Config, ConfigError, cross_suite, load_config, parse_config, report_column_clashes
 from pipeline.profiles import merge_params, profile_params
 from tests.conftest import QUICK_PROFILE, tiny_params
+
+
+COLUMN = {"labels": "cpa", "reward": "rpt", "policy": "iql", "seeds": 2}
 
 
 def _error(data: dict) -> str:
@@ -74,6 +77,26 @@ def test_unknown_key_lists_allowed_keys():
     assert "target.colector: unknown key" in msg and "collector" in msg
 
 
+@pytest.mark.parametrize("data, key, allowed", [
+    ({"columns": [{**COLUMN, "foo": 1}]}, "columns.0.foo", "labels, reward, policy, seeds"),
+    ({"runs": {"x": {"foo": 1}}}, "runs.x.foo", "labels, reward, policy, seeds, source, target"),
+    ({"target": {"pebble": {"budgets": {"door-close": {"foo": 1}}}}}, "target.pebble.budgets.door-close.foo",
+     "steps, max_feedback, reward_batch"),
+    ({"labels": {"scripted": {"foo": 1}}}, "labels.scripted.foo", "none"),  # a method without knobs
+    ({"rpt": {"lamda": 1.0}}, "rpt.lamda", "lambda, alpha, eta"),  # the YAML key, not the field name lambda_
+])
+def test_unknown_key_inside_lists_and_maps_lists_allowed_keys(data, key, allowed):
+    assert f"{key}: unknown key (allowed here: {allowed}" in _error(data)
+
+
+def test_rpt_lambda_is_spelled_as_in_yaml_only():
+    params = tiny_params()
+    params["rpt"]["lambda_"] = params["rpt"].pop("lambda")
+    with pytest.raises(ConfigError) as info:
+        parse_config(params)
+    assert "rpt.lambda_: unknown key" in str(info.value) and "rpt.lambda: missing" in str(info.value)
+
+
 def test_unknown_top_level_key():
     assert "unknown key" in _error({"sourse": {}})
 
@@ -90,6 +113,45 @@ def test_several_errors_reported_together():
 
 def test_cross_field_check():
     assert "segment_length" in _error({"target": {"episode_length": 40, "segment_length": 50}})
+
+
+def test_curriculum_segment_check_uses_the_real_first_session():
+    # query_every > episodes: one session, at episode 4 + 5 = 9, sees 9 episodes of 60 - 20 + 1 = 41 windows
+    curriculum = {"random_episodes": 4, "episodes": 5, "query_every": 1000, "query_window": 100}
+    msg = _error({"target": {"collector": "curriculum", "num_segments": 370, "curriculum": curriculum}})
+    assert "num_segments=370 needs 370 segments per session (1 sessions)" in msg and "first session's 9 episodes hold 369" in msg
+    parse_config(tiny_params(target={"collector": "curriculum", "num_segments": 368, "curriculum": curriculum}))
+
+
+@pytest.mark.parametrize("section", ["iql", "ipl"])
+@pytest.mark.parametrize("hidden, message", [
+    ([0, 256], "hidden = (0, 256): every layer width must be at least 1, got [0]"),
+    ([-5], "hidden = (-5,): every layer width must be at least 1, got [-5]"),
+    ([], "hidden = (): Tuple should have at least 1 item"),
+])
+def test_layer_widths_are_positive(section, hidden, message):
+    assert f"{section}.{message}" in _error({section: {"hidden": hidden}})
+
+
+@pytest.mark.parametrize("method", ["random_prior", "cpa_rank"])
+def test_random_rollouts_hold_a_target_segment(method):
+    msg = _error({"labels": {method: {"rollout_length": 19}}})  # the tiny target's segments are 20 steps
+    assert f"labels.{method}.rollout_length = 19 is shorter than target.segment_length = 20" in msg
+    parse_config(tiny_params(labels={method: {"rollout_length": 20}}))
+    parse_config(tiny_params(labels={"methods": ["cpa"], method: {"rollout_length": 19}}, columns=[]))  # not labelled
+
+
+@pytest.mark.parametrize("labels, message", [  # the quick profile's mixed and few_shot_oracle have 10 oracle labels
+    ({"methods": ["cpa", "mixed"], "num_labels": 8}, "labels.mixed.oracle_labels = 10 exceeds labels.num_labels = 8"),
+    ({"methods": ["cpa", "mixed", "few_shot_oracle"], "num_labels_by_target": {"window-open": 9}},
+     "labels.mixed.oracle_labels = 10 exceeds labels.num_labels_by_target.window-open = 9"),
+    ({"methods": ["cpa", "few_shot_oracle"], "num_labels": 8}, "labels.few_shot_oracle.oracle_labels = 10 exceeds labels.num_labels = 8"),
+])
+def test_oracle_labels_fit_in_the_label_set(labels, message):
+    assert message in _error({"labels": labels, "columns": []})
+    # all the set's labels may be the oracle's; a count no target uses does not matter
+    parse_config(tiny_params(labels={**labels, "num_labels": 10, "num_labels_by_target": {}}, columns=[]))
+    parse_config(tiny_params(labels={**labels, "num_labels": 8, "num_labels_by_target": {"window-open": 10}}, columns=[]))
 
 
 def test_missing_and_broken_files(tmp_path):
@@ -183,7 +245,6 @@ def test_profile_paper_then_quick_round_trips_params_byte_for_byte(tmp_path):
 
 # ---- the results table: columns x pairs, plus extra runs ------------------------------------------
 
-COLUMN = {"labels": "cpa", "reward": "rpt", "policy": "iql", "seeds": 2}
 
 
 def test_columns_cross_every_pair_and_skip_cross_suite_pairs():
@@ -224,6 +285,24 @@ def test_extra_runs_add_cells_and_must_not_take_a_cells_name():
 ])
 def test_bad_columns_name_the_entry(columns, ipl_columns, message):
     assert message in _error({"columns": columns, "ipl_columns": ipl_columns})
+
+
+def test_columns_that_render_to_one_report_column_are_reported(repo_root):
+    from pipeline.report import column_for
+
+    def namer(labels, reward, policy):  # mixed named as cpa, whatever the registry calls it
+        return column_for("cpa" if labels == "mixed" else labels, reward, policy)
+
+    cfg = parse_config(tiny_params(labels={"methods": ["scripted", "cpa", "mixed"]},
+                                   columns=[COLUMN, {**COLUMN, "labels": "scripted", "reward": "pt"}, {**COLUMN, "labels": "mixed"}],
+                                   ipl_columns=[{"labels": "cpa", "reward": "none", "policy": "ipl", "seeds": 1},
+                                                {"labels": "mixed", "reward": "none", "policy": "ipl", "seeds": 1}]))
+    assert report_column_clashes(cfg, namer) == [
+        f"columns.2: labels 'mixed', reward 'rpt' gives the report column {namer('cpa', 'rpt', 'iql')!r}, as columns.0 does; drop one of them",
+        f"ipl_columns.1: labels 'mixed', reward 'none' gives the report column {namer('cpa', 'none', 'ipl')!r}, as ipl_columns.0 does; "
+        "drop one of them"]
+    for profile in ("quick", "paper"):
+        assert report_column_clashes(parse_config(profile_params(profile, repo_root / "profiles")), column_for) == []
 
 
 def test_paper_profile_cells_are_table_1(repo_root):

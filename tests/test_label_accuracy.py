@@ -33,6 +33,12 @@ def test_harness_writes_rows_for_every_pair_method_and_seed_and_appends(tmp_path
     assert again.exit_code == 0, again.output
     methods = sorted(r["method"] for r in json.loads(out.with_suffix(".json").read_text())["rows"])
     assert methods == ["cpa", "cpa_eps", "scripted"]
+    # a collector change no longer reuses the cache silently: the run names the params that differ
+    params["target"]["scripted"]["random_hold"] += 1
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    stale = CliRunner().invoke(app, args)
+    assert stale.exit_code == 2
+    assert "collected with other params (target.scripted.random_hold)" in stale.output
 
 
 def test_harness_rejects_an_unknown_method(tmp_path):

@@ -159,13 +159,14 @@ def test_similarity_takes_the_label_of_the_nearest_source_pair():
     assert same[0] in (prefs[0, 1], prefs[1, 0])  # never the diagonal (a segment vs itself)
 
 
-def test_flip_labels_flips_an_exact_fraction_and_keeps_ties():
+def test_flip_labels_flips_an_exact_fraction_of_the_decided_labels_and_keeps_ties():
     labels = np.array([1.0, 0.0] * 50, dtype=np.float32)
     labels[:4] = 0.5
     noisy, flipped = flip_labels(labels, 0.2, seed=0)
-    assert flipped.sum() == 20
-    np.testing.assert_array_equal(noisy[flipped & (labels != 0.5)], 1.0 - labels[flipped & (labels != 0.5)])
-    np.testing.assert_array_equal(noisy[~flipped], labels[~flipped])
+    assert flipped.sum() == 19  # round(0.2 * 96 decided labels)
+    assert not flipped[labels == 0.5].any()  # the mask is exactly the labels that changed
+    np.testing.assert_array_equal(noisy != labels, flipped)
+    np.testing.assert_array_equal(noisy[flipped], 1.0 - labels[flipped])
     assert (noisy[labels == 0.5] == 0.5).all()
     again, _ = flip_labels(labels, 0.2, seed=0)
     np.testing.assert_array_equal(noisy, again)

@@ -12,7 +12,7 @@ from pipeline.labels import registry
 from pipeline.labels.anchors import labels_from_scores, novelty_scores
 from pipeline.labels.cpa import transfer_scores
 from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
-from pipeline.labels.pairs import CPAProblemSet, Segments, pairwise_cost
+from pipeline.labels.pairs import CPAProblemSet, LabelingError, Segments, pairwise_cost
 from pipeline.labels.rank import (aggregate, anchored_gw_scores, anchored_problems, descriptor_preference, fuse_ranks,
                                   plan_scores, proximity_prior_labels, shared_features, shared_layouts, source_win_rate)
 
@@ -98,6 +98,16 @@ def test_novelty_is_distance_from_random_states():
     far = np.full((1, 3, 2), 10.0)
     scores = novelty_scores(np.concatenate([near, far]), reference, k=3)
     assert scores[1] > scores[0] and scores[0] < 0.1
+
+
+def test_novelty_takes_the_kth_nearest_reference_state():
+    reference = np.array([[0.0], [1.0], [2.0], [3.0]])
+    state = np.full((1, 1, 1), -0.1)
+    assert novelty_scores(state, reference, k=1)[0] == pytest.approx(0.1)  # the nearest, not the second
+    assert novelty_scores(state, reference, k=2)[0] == pytest.approx(1.1)
+    assert novelty_scores(state, reference, k=4)[0] == pytest.approx(3.1)
+    with pytest.raises(LabelingError, match="4 reference states cannot give a 5-th nearest neighbour"):
+        novelty_scores(state, reference, k=5)
 
 
 def test_registry_names_the_config_schema_and_builds_every_method():

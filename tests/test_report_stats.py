@@ -157,3 +157,22 @@ def test_the_interval_covers_at_least_95_percent_when_seeds_differ_by_episode_no
     cells = [tuple(rng.binomial(50, 0.5, size=5) / 50) for _ in range(200)]
     covered = [low <= 0.5 <= high for low, high in (stats.interval([SeedRates(c, 50)], resamples=1000, seed=i) for i, c in enumerate(cells))]
     assert np.mean(covered) >= 0.95
+
+
+@pytest.mark.parametrize("rates, episodes, message", [((), None, "no seeds"), ((0.5, 1.2), 50, r"in \[0, 1\]"),
+                                                      ((0.5, float("nan")), None, "must be finite"),
+                                                      ((0.5,), 0, "episodes must be >= 1")])
+def test_seed_rates_refuse_what_no_bootstrap_can_read(rates, episodes, message):
+    with pytest.raises(ValueError, match=message):
+        SeedRates(rates, episodes)
+
+
+def test_every_label_method_gets_its_own_column_name():
+    from pipeline.labels import registry
+    from pipeline.report import column_for
+
+    assert column_for("mixed", "rpt", "iql") == "RPT+CPA+oracle" != column_for("cpa", "rpt", "iql")
+    assert column_for("scripted", "rpt", "iql") == "RPT"  # an empty column part adds no "+"
+    assert column_for("few_shot_oracle", "pt", "iql") == "PT (oracle only)"
+    names = [column_for(m, "rpt", "iql") for m in registry.names()]
+    assert len(set(names)) == len(names)  # the report keys cells on (pair, column name)

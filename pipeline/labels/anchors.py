@@ -19,7 +19,7 @@ import functools
 
 import numpy as np
 
-from pipeline.labels.pairs import Segments
+from pipeline.labels.pairs import LabelingError, Segments
 
 ANCHOR_SEED_OFFSET = 7919
 
@@ -42,7 +42,8 @@ def anchor_segments(observations: np.ndarray, actions: np.ndarray, length: int, 
     """``count`` random windows of ``length`` steps from the rollouts (E, T, .), returns zero (unknown)."""
     episodes, steps = observations.shape[:2]
     if steps < length:
-        raise ValueError(f"random rollouts of {steps} steps are shorter than the segment length {length}")
+        raise LabelingError(f"random rollouts of {steps} steps are shorter than the segment length {length} "
+                            "(labels.<method>.rollout_length)")
     rng = np.random.default_rng(seed + ANCHOR_SEED_OFFSET + 1)
     episode = rng.integers(episodes, size=count)
     start = rng.integers(0, steps - length + 1, size=count)
@@ -54,14 +55,15 @@ def novelty_scores(segment_obs: np.ndarray, reference_obs: np.ndarray, k: int, c
     """Per segment (K, H, d): mean over its steps of the distance to the k-th nearest reference state."""
     flat = segment_obs.reshape(-1, segment_obs.shape[-1]).astype(np.float64)
     reference = reference_obs.reshape(-1, reference_obs.shape[-1]).astype(np.float64)
-    if len(reference) <= k:
-        raise ValueError(f"{len(reference)} reference states cannot give a {k}-th nearest neighbour")
+    if len(reference) < k:
+        raise LabelingError(f"{len(reference)} reference states cannot give a {k}-th nearest neighbour "
+                            "(labels.<method>.knn_k; more anchor_episodes or a smaller state_stride)")
     ref_sq = (reference**2).sum(axis=1)
     kth = np.empty(len(flat))
     for begin in range(0, len(flat), chunk):
         part = flat[begin : begin + chunk]
         sq = (part**2).sum(axis=1)[:, None] + ref_sq[None, :] - 2.0 * part @ reference.T
-        kth[begin : begin + chunk] = np.sqrt(np.partition(np.maximum(sq, 0.0), k, axis=1)[:, k])
+        kth[begin : begin + chunk] = np.sqrt(np.partition(np.maximum(sq, 0.0), k - 1, axis=1)[:, k - 1])
     return kth.reshape(segment_obs.shape[0], -1).mean(axis=1)
 
 

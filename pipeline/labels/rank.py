@@ -43,8 +43,8 @@ from scipy.stats import rankdata
 
 from pipeline.labels.anchors import anchor_segments, labels_from_scores, novelty_scores, random_rollouts
 from pipeline.labels.gw import GWSettings, entropic_gw_batch, scale_costs
-from pipeline.labels.pairs import (CPAProblemSet, LabelSet, Segments, assemble, batches_needed, pairwise_cost,
-                                   plan_orientation, segment_features)
+from pipeline.labels.pairs import (CPAProblemSet, LabelingError, LabelSet, Segments, assemble, batches_needed,
+                                   pairwise_cost, plan_orientation, segment_features)
 
 if TYPE_CHECKING:
     from pipeline.config import Config
@@ -61,7 +61,7 @@ def anchored_problems(count: int, batch: int, appearances: int, rng: np.random.G
     the last problem of a round topped up from the round's start, so each segment appears
     ``appearances`` times (a few twice more where count % batch != 0)."""
     if count < batch:
-        raise ValueError(f"{count} candidate segments cannot fill a problem of {batch}")
+        raise LabelingError(f"{count} candidate segments cannot fill a problem of {batch} (labels.cpa_rank.batch_size)")
     rows = []
     for _ in range(appearances):
         order = rng.permutation(count)
@@ -166,7 +166,7 @@ def shared_features(segments: Segments, names: tuple[str, ...], layout: Layout) 
     """(K, F) descriptors comparable across the tasks of a suite (hand, object and action only)."""
     width = segments.observations.shape[2]
     if names and max(layout[0].stop, layout[1].stop) > width:
-        raise ValueError(f"labels.cpa_rank.shared_features {list(names)}: the hand/object layout {layout} does not fit "
+        raise LabelingError(f"labels.cpa_rank.shared_features {list(names)}: the hand/object layout {layout} does not fit "
                          f"observations of {width} dims")
     return np.stack([SHARED_FEATURES[n](segments, layout).astype(np.float64) for n in names], axis=1)
 
@@ -195,7 +195,8 @@ def descriptor_preference(source: np.ndarray, target: np.ndarray, first: np.ndar
     z_source, z_target = pooled_zscores(source, target)
     decided = label != 0.5
     if not decided.any():
-        raise ValueError("descriptor_preference: every source pair is a tie; nothing to fit")
+        raise LabelingError("descriptor_preference: every source pair is a tie; nothing to fit "
+                            "(labels.cpa_rank.descriptor_weight: 0 skips the descriptor model)")
     diff = z_source[second[decided]] - z_source[first[decided]]
     won = label[decided].astype(np.int64)
     model = LogisticRegression(fit_intercept=False, C=strength).fit(np.concatenate([diff, -diff]),
@@ -261,7 +262,7 @@ def proximity_prior_labels(problems: CPAProblemSet, cfg: "Config", count: int) -
 
 def random_prior_labels(problems: CPAProblemSet, cfg: "Config", count: int) -> LabelSet:
     knobs = cfg.labels.random_prior
-    _, states = _anchors(problems, cfg, knobs)
+    states, _ = random_rollouts(problems.target_task, knobs.anchor_episodes, knobs.rollout_length, cfg.seed)
     score = novelty_scores(problems.target.observations, states[:, :: knobs.state_stride], knobs.knn_k)
     return _labelled(problems, cfg, count, score, 0.0)
 

@@ -97,7 +97,7 @@ class LabelMethod:
     name: str
     builder: str  # "module:function", the function (problems, cfg, count) -> LabelSet
     kind: Kind  # oracle: ground truth; transfer: uses the source task; baseline: anything else
-    column: str  # short name in the results table, e.g. "CPA" -> "PT+CPA"
+    column: str  # short name in the results table, e.g. "CPA" -> "PT+CPA"; "" -> "PT"; " (x)" -> "PT (x)"
     summary: str
     params: type[Section]  # the model of its params group labels.<name>
     # "module:function" (source_attrs, target_attrs) -> reason or None, for a method undefined on some
@@ -128,7 +128,7 @@ METHODS: dict[str, LabelMethod] = {m.name: m for m in (
                 "the paper's CPA: entropic GW on raw segments, Eq. 6", NoKnobsConfig),
     LabelMethod("cpa_fused", "pipeline.labels.methods:cpa_fused_method", "transfer", "CPA-fused",
                 "CPA with fused GW on action features", FusedCPAConfig),
-    LabelMethod("mixed", "pipeline.labels.methods:mixed_method", "transfer", "CPA",
+    LabelMethod("mixed", "pipeline.labels.methods:mixed_method", "transfer", "CPA+oracle",
                 "few-shot: a few oracle labels, the rest CPA", MixedLabelsConfig),
     LabelMethod("few_shot_oracle", "pipeline.labels.methods:few_shot_oracle_method", "oracle", " (oracle only)",
                 "only the mixed set's oracle pairs", FewShotOracleConfig),

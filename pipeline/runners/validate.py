@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.atomic import atomic_write_text
-from pipeline.config import Config, ConfigError
+from pipeline.config import Config, ConfigError, report_column_clashes
 
 MARKER = "params validated\n"  # constant: a valid edit must not rerun the stages that depend on it
 
@@ -19,6 +19,7 @@ class ValidatePaths:
 
 def run(cfg: Config, paths: ValidatePaths) -> str:
     check_reward_kinds(cfg, paths.params)
+    check_report_columns(cfg, paths.params)
     if paths.out is not None:
         atomic_write_text(paths.out, MARKER)
     return (f"{paths.params}: valid ({len(cfg.sources)} sources, {len(cfg.targets)} targets, "
@@ -38,3 +39,13 @@ def check_reward_kinds(cfg: Config, params: Path) -> None:
            for key, kind in cells if kind not in registry.names()]
     if bad:
         raise ConfigError(f"{params}: {len(bad)} invalid value(s)\n" + "\n".join(bad))
+
+
+def check_report_columns(cfg: Config, params: Path) -> None:
+    """No two table columns render to one report column name (the report keys cells on it). Here,
+    not in the schema, for the reason above: the names read the reward registry."""
+    from pipeline.report import column_for
+
+    bad = report_column_clashes(cfg, column_for)
+    if bad:
+        raise ConfigError(f"{params}: {len(bad)} invalid value(s)\n" + "\n".join(f"  {b}" for b in bad))
