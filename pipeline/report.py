@@ -296,9 +296,16 @@ def reference_run_names(cfg) -> list[str]:
 
 def table_entries(cfg) -> list[tuple[str, str, str]]:
     """(run name, "<source>-><target>", column) of every cell, and of the ground-truth reference and
-    the control on each cell's pair (one run per target, shown on each of its pairs)."""
+    the control on each cell's pair (one run per target, shown on each of its pairs). An extra run that
+    renders to a column its pair has already is shown as "<column> (<run name>)": cells are keyed on
+    (pair, column), and one must not hide the other."""
     cells = cfg.cells()
-    named = [(name, f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)) for name, run in cells.items()]
+    named, taken = [], set()
+    for name, run in cells.items():  # the table's columns first, then the extra runs
+        pair, column = f"{run.source}->{run.target}", column_for(run.labels, run.reward, run.policy)
+        column = f"{column} ({name})" if (pair, column) in taken else column
+        taken.add((pair, column))
+        named.append((name, pair, column))
     for target in sorted({run.target for run in cells.values()}):
         for source in sorted({r.source for r in cells.values() if r.target == target}):
             named += [(run_name(target), f"{source}->{target}", column) for column, (_, run_name) in REFERENCES.items()]

@@ -176,3 +176,15 @@ def test_every_label_method_gets_its_own_column_name():
     assert column_for("few_shot_oracle", "pt", "iql") == "PT (oracle only)"
     names = [column_for(m, "rpt", "iql") for m in registry.names()]
     assert len(set(names)) == len(names)  # the report keys cells on (pair, column name)
+
+
+def test_an_extra_run_on_a_columns_pair_gets_its_own_row_name():
+    from pipeline.report import table_entries
+    from tests.conftest import tiny_config
+
+    run = {"source": "faucet-close", "target": "window-open", "labels": "cpa", "reward": "rpt", "policy": "iql", "seeds": 5}
+    entries = table_entries(tiny_config(runs={"five-seeds": run}))
+    names = {(pair, column) for _, pair, column in entries}
+    assert len(names) == len(entries)  # no cell hides another
+    assert ("faucet-close->window-open", "RPT+CPA") in names
+    assert ("faucet-close->window-open", "RPT+CPA (five-seeds)") in names
