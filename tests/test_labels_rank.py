@@ -145,7 +145,7 @@ def test_hand_object_features_read_the_layout():
     layout = (slice(5, 8), slice(0, 3))
     got = shared_features(seg, ("hand_object_distance", "hand_object_min_distance", "action_magnitude"), layout)
     np.testing.assert_allclose(got, [[16 / 3, 1.0, np.sqrt(2)], [np.sqrt(3), np.sqrt(3), np.sqrt(2)]])
-    with pytest.raises(ValueError, match="does not fit observations of 8 dims"):
+    with pytest.raises(LabelingError, match="does not fit observations of 8 dims"):
         shared_features(seg, ("hand_speed",), (slice(7, 10), slice(0, 3)))
 
 
@@ -204,7 +204,7 @@ def test_descriptor_preference_weighs_the_descriptor_that_orders_the_source():
     source = np.stack([np.linspace(0.0, 1.0, 8), rng.permutation(np.linspace(0.0, 1.0, 8))], axis=1)
     score, weights = descriptor_preference(source, source, *_source_pairs_by(source[:, 0], closer_is_better=True))
     assert weights[0] < 0 and abs(weights[1]) < abs(weights[0]) / 2
-    with pytest.raises(ValueError, match="every source pair is a tie"):
+    with pytest.raises(LabelingError, match="every source pair is a tie"):
         descriptor_preference(source, source, np.array([0]), np.array([1]), np.array([0.5]))
 
 
@@ -240,3 +240,8 @@ def test_proximity_prior_prefers_the_hand_near_the_object():
     np.testing.assert_array_equal(labels.label, labels.oracle_label)  # nearer = higher return here
     with pytest.raises(NotApplicableError, match="hand/object layout"):
         proximity_prior_labels(_problems_of("", "window-open"), cfg, 6)
+
+
+def test_too_few_segments_for_a_problem_is_a_labelling_error_naming_the_key():
+    with pytest.raises(LabelingError, match=r"3 candidate segments cannot fill a problem of 4 \(labels.cpa_rank.batch_size\)"):
+        anchored_problems(3, 4, 1, np.random.default_rng(0))
