@@ -71,13 +71,13 @@ def _store(path: Path, kind: str, make: Callable[[], tuple[dict, dict]], cfg: Co
     stale = stale_params(store.attrs.get("params", {}), cfg)
     if stale:
         raise ArtifactError(f"{path}: cached {kind} store was collected with other params ({', '.join(stale)}); "
-                         "delete it or pass another --data-dir")
+                            "delete it or pass another --data-dir")
     return store
 
 
 def stale_params(recorded: dict, cfg: Config) -> list[str]:
     """The keys of a store's recorded params (``attrs["params"]``: seed and the sections its
-    collector read) whose values differ from ``cfg``'s, flattened to dotted names."""
+    collector read; plain JSON, as ``to_params``) whose values differ from ``cfg``'s, as dotted names."""
     def flat(value, prefix: str) -> dict[str, Any]:
         if isinstance(value, dict):
             return {k: v for key, item in value.items() for k, v in flat(item, f"{prefix}.{key}").items()}
@@ -86,7 +86,7 @@ def stale_params(recorded: dict, cfg: Config) -> list[str]:
     stale = []
     for section, value in recorded.items():
         current = cfg.seed if section == "seed" else to_params(getattr(cfg, section))
-        old, new = flat(json.loads(json.dumps(value)), section), flat(json.loads(json.dumps(current)), section)
+        old, new = flat(value, section), flat(current, section)
         stale += sorted(k for k in old.keys() | new.keys() if old.get(k) != new.get(k))
     return stale
 

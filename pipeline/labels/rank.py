@@ -166,8 +166,8 @@ def shared_features(segments: Segments, names: tuple[str, ...], layout: Layout) 
     """(K, F) descriptors comparable across the tasks of a suite (hand, object and action only)."""
     width = segments.observations.shape[2]
     if names and max(layout[0].stop, layout[1].stop) > width:
-        raise LabelingError(f"labels.cpa_rank.shared_features {list(names)}: the hand/object layout {layout} does not fit "
-                         f"observations of {width} dims")
+        raise LabelingError(f"labels.cpa_rank.shared_features {list(names)}: the hand/object layout {layout} does not "
+                            f"fit observations of {width} dims")
     return np.stack([SHARED_FEATURES[n](segments, layout).astype(np.float64) for n in names], axis=1)
 
 

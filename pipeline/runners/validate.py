@@ -35,10 +35,8 @@ def check_reward_kinds(cfg: Config, params: Path) -> None:
 
     cells = [(f"columns.{i}.reward", c.reward) for i, c in enumerate(cfg.columns)]
     cells += [(f"runs.{name}.reward", r.reward) for name, r in cfg.runs.items()]
-    bad = [f"  {key} = {kind!r}: unknown reward model (known: {list(registry.names())})"
-           for key, kind in cells if kind not in registry.names()]
-    if bad:
-        raise ConfigError(f"{params}: {len(bad)} invalid value(s)\n" + "\n".join(bad))
+    _refuse(params, [f"{key} = {kind!r}: unknown reward model (known: {list(registry.names())})"
+                     for key, kind in cells if kind not in registry.names()])
 
 
 def check_report_columns(cfg: Config, params: Path) -> None:
@@ -46,6 +44,9 @@ def check_report_columns(cfg: Config, params: Path) -> None:
     not in the schema, for the reason above: the names read the reward registry."""
     from pipeline.report import column_for
 
-    bad = report_column_clashes(cfg, column_for)
+    _refuse(params, report_column_clashes(cfg, column_for))
+
+
+def _refuse(params: Path, bad: list[str]) -> None:
     if bad:
         raise ConfigError(f"{params}: {len(bad)} invalid value(s)\n" + "\n".join(f"  {b}" for b in bad))
